@@ -1,0 +1,1 @@
+"""Poincaré Policy Representations (P2R) for multi-agent RL, as TorchRL components."""
