@@ -1,0 +1,196 @@
+"""P2REncoder: a trajectory -> a point of the Poincaré ball (paper eq. 7-10).
+
+Public API (stable):
+
+    encoder = P2REncoder(feature_dim=F, window=W, hidden=(64, 64), embedding_dim=8, c=1.0,
+                         input_scale=None, learn_input_scale=True,
+                         in_keys=("trajectory", "trajectory_mask"), out_keys=("embedding",))
+    td = encoder(TensorDict({"trajectory": x, "trajectory_mask": m}, batch_size=B))
+    td["embedding"]            # [*B, d], inside the ball c‖z‖² < 1
+    encoder.embed(x, m)        # the same on plain tensors
+    encoder.c, encoder.embedding_dim, encoder.window, encoder.feature_dim
+
+How a trajectory ``x`` [*B, T, F] with mask ``m`` [*B, T] (True = valid step) is encoded:
+
+1. Masked steps are zeroed, so their content never matters. When T is not a multiple of W, the
+   trajectory is padded at the end with masked steps up to the next multiple.
+2. It is cut into ``n = T/W`` windows of W consecutive steps, each flattened to W·F numbers.
+   A window is valid when at least one of its steps is valid.
+3. Each window ``w`` goes into the ball as ``exp_0(s·w)`` (eq. 7), ``s`` the input scale (learned
+   in log space, or fixed), which keeps the map away from saturation; by default
+   ``s = 1/√(W·F)``, so a window of unit-variance features has a tangent norm near 1.
+4. The HyperbolicMLP (eq. 8-10) maps each window's point to a point of ``B_c^d``.
+5. The embedding is the Möbius gyromidpoint of the valid windows' points, each weighted 1.
+   With T = W there is one window and the output is exactly eq. 10 on the flattened trajectory.
+
+Every trajectory needs at least one valid step (an empty one has no embedding: error).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+from torch import nn
+
+from torchrl_p2r import geometry
+from torchrl_p2r.nn import HyperbolicMLP
+
+
+class P2RTrajectoryNet(nn.Module):
+    """The tensor-level P2R encoder: ``(trajectory [*B,T,F], mask [*B,T]) -> [*B,d]``."""
+
+    def __init__(
+        self,
+        feature_dim: int,
+        window: int,
+        hidden: Sequence[int],
+        embedding_dim: int,
+        *,
+        c: float = 1.0,
+        input_scale: float | None = None,
+        learn_input_scale: bool = True,
+        activation_class: type[nn.Module] = nn.ReLU,
+    ):
+        super().__init__()
+        for name, value in (("feature_dim", feature_dim), ("window", window), ("embedding_dim", embedding_dim)):
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"P2REncoder {name} must be a positive int, got {value!r}")
+        self.feature_dim, self.window, self.embedding_dim = feature_dim, window, embedding_dim
+        self.c = geometry.check_curvature(c)
+        if input_scale is None:
+            input_scale = 1.0 / math.sqrt(window * feature_dim)
+        if not (isinstance(input_scale, (int, float)) and math.isfinite(input_scale) and input_scale > 0):
+            raise ValueError(f"P2REncoder input_scale must be a finite number > 0, got {input_scale!r}")
+        log_scale = torch.tensor(math.log(input_scale))
+        if learn_input_scale:
+            self.log_input_scale = nn.Parameter(log_scale)
+        else:
+            self.register_buffer("log_input_scale", log_scale)
+        self.mlp = HyperbolicMLP(window * feature_dim, hidden, embedding_dim, c=self.c, activation_class=activation_class)
+
+    @property
+    def input_scale(self) -> torch.Tensor:
+        return self.log_input_scale.exp()
+
+    def _check(self, trajectory: torch.Tensor, mask: torch.Tensor) -> None:
+        if not isinstance(trajectory, torch.Tensor) or trajectory.dim() < 2:
+            shape = tuple(trajectory.shape) if isinstance(trajectory, torch.Tensor) else type(trajectory).__name__
+            raise ValueError(f"trajectory must have shape [*B, T, F] (rank >= 2), got {shape}")
+        if trajectory.shape[-1] != self.feature_dim:
+            raise ValueError(
+                f"trajectory has {trajectory.shape[-1]} features (shape {tuple(trajectory.shape)}); "
+                f"this encoder was built for feature_dim={self.feature_dim}"
+            )
+        if not trajectory.is_floating_point():
+            raise TypeError(f"trajectory must be a floating-point tensor, got dtype {trajectory.dtype}")
+        if not isinstance(mask, torch.Tensor) or mask.shape != trajectory.shape[:-1]:
+            shape = tuple(mask.shape) if isinstance(mask, torch.Tensor) else type(mask).__name__
+            raise ValueError(
+                f"trajectory_mask must have shape {tuple(trajectory.shape[:-1])} (the trajectory's [*B, T]), got {shape}"
+            )
+        if mask.dtype != torch.bool:
+            raise TypeError(f"trajectory_mask must be a bool tensor (True = valid step), got dtype {mask.dtype}")
+        if trajectory.shape[-2] == 0:
+            raise ValueError(f"trajectory has no steps (shape {tuple(trajectory.shape)})")
+        empty = ~mask.any(dim=-1)
+        if empty.any():
+            first = [int(i) for i in empty.nonzero()[0]]
+            raise ValueError(
+                f"every trajectory needs at least one valid step; trajectory at batch index {first} "
+                f"is fully masked ({int(empty.sum())} such trajectories)"
+            )
+        if not torch.isfinite(trajectory.masked_fill(~mask.unsqueeze(-1), 0)).all():
+            raise ValueError("trajectory has NaN or infinite values in valid (unmasked) steps")
+
+    def windows(self, trajectory: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Zero masked steps, pad T to a multiple of W, cut: ([*B, n, W·F], window_valid [*B, n])."""
+        *batch, T, F_ = trajectory.shape
+        trajectory = trajectory.masked_fill(~mask.unsqueeze(-1), 0)
+        pad = -T % self.window
+        if pad:
+            trajectory = F.pad(trajectory, (0, 0, 0, pad))
+            mask = F.pad(mask, (0, pad), value=False)
+        n = (T + pad) // self.window
+        flat = trajectory.reshape(*batch, n, self.window * F_)
+        valid = mask.reshape(*batch, n, self.window).any(dim=-1)
+        return flat, valid
+
+    def forward(self, trajectory: torch.Tensor, trajectory_mask: torch.Tensor) -> torch.Tensor:
+        self._check(trajectory, trajectory_mask)
+        flat, valid = self.windows(trajectory, trajectory_mask)
+        # exp_0(s·w) followed by the first Möbius matvec is exp_0(M s w): the MLP takes the tangent vector
+        points = self.mlp.forward_tangent(flat * self.input_scale)
+        return geometry.gyromidpoint(points, valid.to(points.dtype), self.c)
+
+
+class P2REncoder(TensorDictModule):
+    """TensorDict face of :class:`P2RTrajectoryNet`: reads a trajectory and its mask, writes the embedding.
+
+    Args:
+        feature_dim: F, features per step (observation ⊕ one-hot action).
+        window: W, steps per window.
+        hidden: widths of the hyperbolic MLP's hidden layers.
+        embedding_dim: d, size of the embedding.
+        c: curvature of the ball, > 0.
+        input_scale: s in ``exp_0(s·w)``; default ``1/√(W·F)``.
+        learn_input_scale: learn s (in log space) or keep it fixed.
+        activation_class: the pointwise non-linearity φ of eq. 10.
+        in_keys: (trajectory key, mask key). out_keys: (embedding key,).
+    """
+
+    def __init__(
+        self,
+        feature_dim: int,
+        window: int,
+        hidden: Sequence[int] = (64, 64),
+        embedding_dim: int = 8,
+        *,
+        c: float = 1.0,
+        input_scale: float | None = None,
+        learn_input_scale: bool = True,
+        activation_class: type[nn.Module] = nn.ReLU,
+        in_keys: Sequence[NestedKey] = ("trajectory", "trajectory_mask"),
+        out_keys: Sequence[NestedKey] = ("embedding",),
+    ):
+        in_keys, out_keys = list(in_keys), list(out_keys)
+        if len(in_keys) != 2 or len(out_keys) != 1:
+            raise ValueError(
+                f"P2REncoder needs in_keys=[trajectory_key, mask_key] and out_keys=[embedding_key], "
+                f"got in_keys={in_keys}, out_keys={out_keys}"
+            )
+        net = P2RTrajectoryNet(
+            feature_dim,
+            window,
+            hidden,
+            embedding_dim,
+            c=c,
+            input_scale=input_scale,
+            learn_input_scale=learn_input_scale,
+            activation_class=activation_class,
+        )
+        super().__init__(net, in_keys=in_keys, out_keys=out_keys)
+
+    @property
+    def c(self) -> float:
+        return self.module.c
+
+    @property
+    def embedding_dim(self) -> int:
+        return self.module.embedding_dim
+
+    @property
+    def window(self) -> int:
+        return self.module.window
+
+    @property
+    def feature_dim(self) -> int:
+        return self.module.feature_dim
+
+    def embed(self, trajectory: torch.Tensor, trajectory_mask: torch.Tensor) -> torch.Tensor:
+        """The embedding [*B, d] of plain tensors (no TensorDict)."""
+        return self.module(trajectory, trajectory_mask)

@@ -1,0 +1,105 @@
+"""Möbius linear layer and hyperbolic MLP.
+
+``MobiusLinear``: ``y = (M ⊗_c x) ⊕_c b`` — eq. 8 for the weight, eq. 9 for the bias, which is a
+point of the ball stored as a geoopt ``ManifoldParameter`` (Riemannian optimisers keep it inside).
+Eq. 9's ``exp_x(P_{0→x}(log_0 b))`` equals the Möbius sum ``x ⊕_c b``, which is what is computed.
+
+``HyperbolicMLP``: eq. 10, layers of MobiusLinear with a pointwise non-linearity φ applied through
+the origin, ``φ^⊗(x) = exp_0(φ(log_0 x))``, between layers (not after the last, so the output can
+reach every direction of the ball).
+
+Both layers also take their input as a tangent vector at the origin (``forward_tangent(u)`` with
+``u = log_0 x``): since ``M ⊗_c x = exp_0(M log_0 x)`` exactly, a layer then costs one matmul and
+one ``exp_0``, and the exp/log pair between layers cancels. ``forward(x)`` is
+``forward_tangent(log_0 x)``.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from torchrl_p2r import geometry
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore", DeprecationWarning)
+    import geoopt
+
+
+class MobiusLinear(nn.Module):
+    """``y = (M ⊗_c x) ⊕_c b`` from ``B_c^in`` to ``B_c^out``.
+
+    Args:
+        in_features, out_features: sizes of the input and output points.
+        c: curvature of the ball, > 0.
+        bias: learn a Möbius bias ``b ∈ B_c^out`` (starts at the origin).
+    """
+
+    def __init__(self, in_features: int, out_features: int, *, c: float = 1.0, bias: bool = True):
+        super().__init__()
+        for name, value in (("in_features", in_features), ("out_features", out_features)):
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"MobiusLinear {name} must be a positive int, got {value!r}")
+        self.in_features, self.out_features = in_features, out_features
+        self.c = geometry.check_curvature(c)
+        self.weight = nn.Parameter(torch.empty(out_features, in_features))
+        nn.init.xavier_uniform_(self.weight)
+        self.ball = geoopt.PoincareBall(c=self.c)
+        if bias:
+            self.bias = geoopt.ManifoldParameter(torch.zeros(out_features), manifold=self.ball)
+        else:
+            self.register_parameter("bias", None)
+
+    def forward_tangent(self, u: torch.Tensor) -> torch.Tensor:
+        """The layer applied to the point ``exp_0(u)``, given its tangent vector ``u`` at 0."""
+        y = geometry.expmap0(u @ self.weight.T, self.c)
+        if self.bias is not None:
+            y = geometry.mobius_add(y, self.bias, self.c)
+        return y
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.forward_tangent(geometry.logmap0(x, self.c))
+
+    def extra_repr(self) -> str:
+        return f"in_features={self.in_features}, out_features={self.out_features}, c={self.c}, bias={self.bias is not None}"
+
+
+class HyperbolicMLP(nn.Module):
+    """Eq. 10: ``MobiusLinear -> φ^⊗ -> ... -> MobiusLinear`` on the ball ``B_c``.
+
+    Args:
+        in_features: size of the input points.
+        hidden: widths of the hidden layers (may be empty: one MobiusLinear).
+        out_features: size of the output points.
+        c: curvature, > 0.
+        activation_class: the pointwise non-linearity φ (an ``nn.Module`` class), default ReLU.
+    """
+
+    def __init__(
+        self,
+        in_features: int,
+        hidden: Sequence[int],
+        out_features: int,
+        *,
+        c: float = 1.0,
+        activation_class: type[nn.Module] = nn.ReLU,
+    ):
+        super().__init__()
+        self.c = geometry.check_curvature(c)
+        widths = [in_features, *hidden, out_features]
+        self.layers = nn.ModuleList(MobiusLinear(a, b, c=self.c) for a, b in zip(widths[:-1], widths[1:]))
+        self.activation = activation_class()
+
+    def forward_tangent(self, u: torch.Tensor) -> torch.Tensor:
+        """The network applied to the point ``exp_0(u)``, given ``u`` in the tangent space at 0."""
+        *hidden, last = self.layers
+        for layer in hidden:
+            u = self.activation(geometry.logmap0(layer.forward_tangent(u), self.c))
+        return last.forward_tangent(u)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.forward_tangent(geometry.logmap0(x, self.c))
