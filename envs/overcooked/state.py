@@ -1,0 +1,54 @@
+"""The state of E Overcooked games as tensors (spec §3.6)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import torch
+
+from .tables import LayoutTables
+
+
+@dataclass
+class OvercookedState:
+    """Batched game state; every field has the env batch as its first dimension.
+
+    pos [E, 2] cell index of each player; ori [E, 2] orientation 0 N, 1 S, 2 E, 3 W; held [E, 2] object code;
+    objects [E, N] object code lying on each cell (only counter cells hold objects); pot_onions [E, P];
+    pot_tick [E, P] -1 idle, else 0..20 (20 = ready); timestep [E].
+    """
+
+    pos: torch.Tensor
+    ori: torch.Tensor
+    held: torch.Tensor
+    objects: torch.Tensor
+    pot_onions: torch.Tensor
+    pot_tick: torch.Tensor
+    timestep: torch.Tensor
+
+    @classmethod
+    def start(cls, tables: LayoutTables, num_envs: int) -> "OvercookedState":
+        """The standard start state: start cells, facing north, empty hands, empty pots and counters, t = 0."""
+        dev = tables.device
+        long = dict(dtype=torch.long, device=dev)
+        return cls(pos=tables.start_cells.expand(num_envs, 2).clone(), ori=torch.zeros(num_envs, 2, **long),
+                   held=torch.zeros(num_envs, 2, **long), objects=torch.zeros(num_envs, tables.num_cells, **long),
+                   pot_onions=torch.zeros(num_envs, tables.num_pots, **long),
+                   pot_tick=torch.full((num_envs, tables.num_pots), -1, **long),
+                   timestep=torch.zeros(num_envs, **long))
+
+    def assign(self, mask: torch.Tensor, other: "OvercookedState") -> None:
+        """Copy the games of ``other`` into this state where ``mask`` [E] is True (in place)."""
+        for f in fields(self):
+            dst, src = getattr(self, f.name), getattr(other, f.name)
+            m = mask.view(-1, *([1] * (dst.dim() - 1)))
+            dst.copy_(torch.where(m, src, dst))
+
+    def clone(self) -> "OvercookedState":
+        return OvercookedState(**{f.name: getattr(self, f.name).clone() for f in fields(self)})
+
+    def index(self, idx) -> "OvercookedState":
+        return OvercookedState(**{f.name: getattr(self, f.name)[idx] for f in fields(self)})
+
+    @classmethod
+    def stack(cls, states: list["OvercookedState"]) -> "OvercookedState":
+        return cls(**{f.name: torch.cat([getattr(s, f.name) for s in states]) for f in fields(cls)})
