@@ -1,0 +1,85 @@
+"""Per-policy trajectories cut from collector batches, and the buffer the representation loss reads.
+
+A collector batch ``[E, T]`` holds, for every env, both agents' steps. Each agent's steps are cut into
+segments of ``segment_len`` steps; a segment's ``trajectory`` row is the acting agent's observation ⊕
+one-hot action (what the encoder models), and ``trajectory_mask`` marks the steps of the episode the
+segment starts in, so a segment never spans an episode boundary. The pairing gives every policy the
+same number of segments per batch, so they are stored policy-major: one buffer item holds one segment
+of every policy, ``[A, segment_len, F]``, and a sample of K items is K trajectories per policy.
+"""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+
+from torchrl_p2r.population import POLICY_ID
+
+TRAJ_IDS = ("collector", "traj_ids")
+
+
+def agent_segments(batch: TensorDictBase, segment_len: int, num_actions: int) -> TensorDict:
+    """``[E, T]`` collector batch → segments ``[E * 2 * T // segment_len]`` with trajectory, mask, policy_id."""
+    num_envs, steps = batch.batch_size
+    if steps % segment_len:
+        raise ValueError(f"steps per env in a batch ({steps}) must be a multiple of segment_len={segment_len}")
+    obs = batch.get(("agents", "observation")).flatten(3).float()  # [E, T, 2, D]
+    action = torch.nn.functional.one_hot(batch.get(("agents", "action")), num_actions).float()
+    features = torch.cat([obs, action], -1).transpose(1, 2)  # [E, 2, T, F]
+    if TRAJ_IDS not in batch.keys(True):
+        raise KeyError(f"collector batch lacks {TRAJ_IDS}; it is needed to cut segments at episode boundaries")
+    traj = batch.get(TRAJ_IDS)[:, None].expand(-1, 2, -1)  # [E, 2, T]
+    policy_id = batch.get(POLICY_ID)[:, 0]  # [E, 2]: fixed within a batch
+    n_seg = steps // segment_len
+    features = features.reshape(num_envs, 2, n_seg, segment_len, -1)
+    traj = traj.reshape(num_envs, 2, n_seg, segment_len)
+    mask = traj == traj[..., :1]
+    return TensorDict(
+        {
+            "trajectory": features.flatten(0, 2),
+            "trajectory_mask": mask.flatten(0, 2),
+            "policy_id": policy_id[:, :, None].expand(-1, -1, n_seg).flatten(),
+        },
+        batch_size=[num_envs * 2 * n_seg],
+    )
+
+
+def by_policy(segments: TensorDict, num_policies: int) -> TensorDict:
+    """Segments regrouped policy-major, ``[m, A]``: item ``i`` holds the ``i``-th segment of every policy."""
+    counts = torch.bincount(segments["policy_id"], minlength=num_policies)
+    if (counts != counts[0]).any():
+        raise ValueError(f"segments per policy must be equal to stack them, got counts {counts.tolist()}")
+    order = torch.argsort(segments["policy_id"], stable=True)
+    return segments[order].reshape(num_policies, -1).transpose(0, 1)
+
+
+class RepresentationBuffer:
+    """Latest trajectories of every policy, for the representation loss (Algorithm 1, buffers B_α).
+
+    A TorchRL replay buffer of policy-major items ``[A, segment_len, F]`` that keeps the newest
+    ``capacity`` items (round-robin writes) and is cleared after every representation step.
+    """
+
+    def __init__(self, num_policies: int, capacity: int, segment_len: int, num_actions: int, generator=None):
+        self.num_policies, self.segment_len, self.num_actions = num_policies, segment_len, num_actions
+        self.generator = generator
+        self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity), sampler=RandomSampler())
+
+    def __len__(self) -> int:
+        return len(self.buffer)
+
+    def extend(self, batch: TensorDictBase) -> None:
+        """Add the segments of a ``[E, T]`` collector batch (the oldest items make room when full)."""
+        items = by_policy(agent_segments(batch, self.segment_len, self.num_actions), self.num_policies)
+        self.buffer.extend(items)
+
+    def sample(self, k: int) -> TensorDict:
+        """``[A, k]`` trajectories: k distinct recent segments per policy (all of them if fewer are held)."""
+        n = len(self.buffer)
+        if n == 0:
+            raise RuntimeError("representation buffer is empty; extend it with a collector batch first")
+        index = torch.randperm(n, generator=self.generator)[:k]
+        return self.buffer[index].transpose(0, 1)
+
+    def clear(self) -> None:
+        self.buffer.empty()

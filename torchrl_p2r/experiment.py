@@ -1,0 +1,557 @@
+"""The loop of Algorithm 1 over a TorchRL collector, shared by the recipe and the benchmarks.
+
+One iteration: collect ``[E, T]`` with the current pairing and embedding table; anneal the shaped
+reward into the training reward; add the batch's per-policy trajectories to the representation
+buffer; GAE and PPO epochs over a replay buffer; every U iterations (U adaptive: short first, longer
+later) step the representation loss on the buffered trajectories, recompute every policy's embedding
+and clear the buffer; draw a new derangement; log; checkpoint.
+
+A run lives in one directory: ``config.yaml``, ``checkpoint.pt`` (written atomically, loaded with
+``weights_only=True``), the CSV logs under ``logs/``, and at the end ``returns.png`` and
+``final_embeddings.pt``/``final_embeddings.json``. Resuming truncates the logs to the checkpointed
+iteration, so a run killed at any moment and resumed has every iteration's row exactly once.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDictBase
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
+from torchrl.envs import EnvBase
+from torchrl.record.loggers import get_logger
+from tqdm import tqdm
+
+from torchrl_p2r.data import RepresentationBuffer, agent_segments, by_policy
+from torchrl_p2r.objectives.mappo import PopulationMAPPOLoss
+from torchrl_p2r.population import Population, random_derangement
+
+CHECKPOINT = "checkpoint.pt"
+LOG_NAME = "logs"
+
+
+@dataclass
+class EnvInfo:
+    """What the loop needs to know about an env family, beyond its specs."""
+
+    observation_dim: int
+    num_actions: int
+    horizon: int
+    sparse_reward_key: tuple = ("agents", "sparse_reward")
+    shaped_reward_key: tuple | None = ("agents", "shaped_reward")  # None: the env reward is used as is
+
+
+class NonFiniteError(FloatingPointError):
+    """A NaN or infinity in an observation or a loss; the message names the iteration."""
+
+
+def check_finite(value: torch.Tensor, what: str, iteration: int) -> None:
+    if not torch.isfinite(value).all():
+        bad = (~torch.isfinite(value)).sum().item()
+        raise NonFiniteError(f"iteration {iteration}: {what} has {bad} NaN/inf value(s); stopping the run")
+
+
+def atomic_save(obj, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+class RepresentationSchedule:
+    """Iterations at which the representation loss is stepped: intervals start short and grow."""
+
+    def __init__(self, start: int, growth: float, maximum: int):
+        self.interval, self.growth, self.maximum = start, growth, maximum
+        self.next_update = start
+
+    def due(self, iteration: int) -> bool:
+        if iteration < self.next_update:
+            return False
+        self.interval = min(self.maximum, max(self.interval + 1, int(round(self.interval * self.growth))))
+        self.next_update = iteration + self.interval
+        return True
+
+    def state_dict(self):
+        return {"interval": self.interval, "next_update": self.next_update}
+
+    def load_state_dict(self, state):
+        self.interval, self.next_update = state["interval"], state["next_update"]
+
+
+class EpisodeTracker:
+    """Team sparse return of every finished episode, attributed to the two policies that played it."""
+
+    def __init__(self, num_envs: int):
+        self.running = torch.zeros(num_envs)
+
+    def update(self, team_reward: torch.Tensor, done: torch.Tensor, policy_id: torch.Tensor):
+        """``team_reward``/``done`` ``[E, T]``, ``policy_id [E, 2]`` → (returns [n], policies [n, 2])."""
+        returns, policies = [], []
+        for t in range(team_reward.shape[1]):
+            self.running += team_reward[:, t]
+            ended = done[:, t]
+            if ended.any():
+                returns.append(self.running[ended].clone())
+                policies.append(policy_id[ended])
+                self.running[ended] = 0
+        if not returns:
+            return torch.zeros(0), torch.zeros(0, 2, dtype=torch.long)
+        return torch.cat(returns), torch.cat(policies)
+
+
+def truncate_logs(log_dir: Path, last_step: int) -> None:
+    """Drop CSV rows of iterations after ``last_step``: they were not checkpointed and will be redone."""
+    for path in log_dir.rglob("*.csv"):
+        rows = [r for r in csv.reader(path.open()) if r and int(float(r[0])) <= last_step]
+        tmp = path.with_name(path.name + ".tmp")
+        with tmp.open("w", newline="") as f:
+            csv.writer(f).writerows(rows)
+        os.replace(tmp, path)
+
+
+def read_scalar(log_dir: Path, name: str) -> list[tuple[int, float]]:
+    path = log_dir / "scalars" / f"{name}.csv"
+    if not path.exists():
+        return []
+    return [(int(float(s)), float(v)) for s, v in csv.reader(path.open()) if s]
+
+
+class Experiment:
+    """Algorithm 1 for one config and one run directory.
+
+    Args:
+        cfg: the recipe's config (see ``recipes/config/mappo_p2r.yaml``).
+        run_dir: where config, logs, checkpoints and results go.
+        make_env: a picklable ``(num_envs, seed) -> EnvBase`` factory.
+        env_info: the env family's dimensions and reward keys.
+        make_representation: ``() -> (encoder, representation_loss)``, or ``None`` for ``encoder=none``.
+    """
+
+    def __init__(
+        self,
+        cfg: DictConfig,
+        run_dir: Path,
+        make_env: Callable[..., EnvBase],
+        env_info: EnvInfo,
+        make_representation: Callable | None,
+    ):
+        self.cfg, self.run_dir, self.make_env, self.info = cfg, Path(run_dir), make_env, env_info
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        torch.manual_seed(cfg.seed)
+        self.generator = torch.Generator().manual_seed(cfg.seed)
+        workers = max(1, cfg.collector.workers)
+        self.envs_per_worker = cfg.num_envs // workers
+        self.frames_per_batch = cfg.num_envs * cfg.steps_per_batch
+        self.iterations = cfg.frames // self.frames_per_batch
+
+        encoder, repr_loss = make_representation() if make_representation is not None else (None, None)
+        embedding_dim = encoder.embedding_dim if encoder is not None else 0
+        probe = make_env(num_envs=self.envs_per_worker, seed=cfg.seed)
+        self.population = Population(
+            cfg.population,
+            self.envs_per_worker,
+            env_info.observation_dim,
+            env_info.num_actions,
+            embedding_dim,
+            actor_cells=tuple(cfg.model.actor_cells),
+            critic_cells=tuple(cfg.model.critic_cells),
+            obs_scale=cfg.model.obs_scale,
+            action_spec=probe.full_action_spec_unbatched[probe.action_key],
+        ).to(cfg.device)
+        probe.close()
+        self.loss = PopulationMAPPOLoss(
+            self.population,
+            encoder,
+            repr_loss,
+            clip_epsilon=cfg.ppo.clip_epsilon,
+            entropy_coeff=cfg.ppo.entropy_coeff,
+            critic_coeff=cfg.ppo.critic_coeff,
+            gamma=cfg.ppo.gamma,
+            lmbda=cfg.ppo.lmbda,
+            curvature=encoder.c if encoder is not None else 1.0,
+        ).to(cfg.device)
+        self.rl_optimizer = torch.optim.Adam(self.loss.rl_parameters(), lr=cfg.ppo.lr)
+        self.repr_optimizer = None
+        self.repr_buffer = None
+        if encoder is not None:
+            from torchrl_p2r.optim import riemannian_optimizer
+
+            self.repr_optimizer = riemannian_optimizer(self.loss.representation_parameters(), lr=cfg.p2r.lr)
+            self.repr_buffer = RepresentationBuffer(
+                cfg.population, cfg.p2r.buffer_capacity, cfg.p2r.segment_len, env_info.num_actions, self.generator
+            )
+        self.schedule = RepresentationSchedule(cfg.p2r.interval_start, cfg.p2r.interval_growth, cfg.p2r.interval_max)
+        self.tracker = EpisodeTracker(cfg.num_envs)
+        self.ppo_buffer = TensorDictReplayBuffer(  # one iteration's frames, one epoch = cfg.ppo.minibatches samples
+            storage=LazyTensorStorage(self.frames_per_batch, device=cfg.device),
+            sampler=SamplerWithoutReplacement(),
+            batch_size=self.frames_per_batch // cfg.ppo.minibatches,
+        )
+        self.iteration = 0
+        self.log_dir = self.run_dir / LOG_NAME
+        if (self.run_dir / CHECKPOINT).exists():
+            self._load(self.run_dir / CHECKPOINT)
+            truncate_logs(self.log_dir, self.iteration)
+        self.logger = self._make_logger()
+
+    # ----- setup -------------------------------------------------------------------------------
+    def _make_logger(self):
+        if self.cfg.logger == "csv":
+            return get_logger("csv", logger_name=str(self.run_dir), experiment_name=LOG_NAME)
+        return get_logger(
+            "wandb",
+            logger_name=str(self.run_dir),
+            experiment_name=self.run_dir.name,
+            wandb_kwargs={"offline": bool(self.cfg.wandb.offline), "project": self.cfg.wandb.project, "save_dir": str(self.run_dir)},
+        )
+
+    def _make_collector(self, total_frames: int):
+        cfg = self.cfg
+        policy = self.population.collection_policy()
+        seed = cfg.seed + 1000 * self.iteration  # fresh episodes after a resume, still reproducible
+        kwargs = dict(
+            frames_per_batch=self.frames_per_batch,
+            total_frames=total_frames,
+            device=cfg.device,
+            storing_device=cfg.device,
+            auto_register_policy_transforms=False,
+        )
+        if cfg.collector.workers <= 1:
+            return Collector(self.make_env(num_envs=self.envs_per_worker, seed=seed), policy, **kwargs)
+        from functools import partial
+
+        env_fns = [partial(self.make_env, num_envs=self.envs_per_worker, seed=seed + w) for w in range(cfg.collector.workers)]
+        return Collector(env_fns, policy, num_collectors=cfg.collector.workers, sync=True, **kwargs)
+
+    # ----- checkpoints -------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        state = {
+            "iteration": self.iteration,
+            "population": self.population.state_dict(),
+            "rl_optimizer": self.rl_optimizer.state_dict(),
+            "schedule": self.schedule.state_dict(),
+            "generator": self.generator.get_state(),
+            "torch_rng": torch.get_rng_state(),
+            "config": OmegaConf.to_container(self.cfg, resolve=True),
+        }
+        if self.loss.encoder is not None:
+            state["encoder"] = self.loss.encoder.state_dict()
+            state["representation"] = self.loss.representation.state_dict()
+            state["repr_optimizer"] = self.repr_optimizer.state_dict()
+            storage = self.repr_buffer.buffer
+            state["repr_buffer"] = storage[: len(storage)].to_dict() if len(storage) else None
+        return state
+
+    def _load(self, path: Path) -> None:
+        state = torch.load(path, weights_only=True, map_location=self.cfg.device)
+        saved = state["config"]
+        for key in ("env", "layout", "encoder", "population", "num_envs", "steps_per_batch"):
+            if saved.get(key) != self.cfg.get(key):
+                raise ValueError(
+                    f"checkpoint {path} was written with {key}={saved.get(key)!r}, this config has "
+                    f"{key}={self.cfg.get(key)!r}; resume with the run's own config"
+                )
+        self.iteration = state["iteration"]
+        self.population.load_state_dict(state["population"])
+        self.rl_optimizer.load_state_dict(state["rl_optimizer"])
+        self.schedule.load_state_dict(state["schedule"])
+        self.generator.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+        if self.loss.encoder is not None:
+            self.loss.encoder.load_state_dict(state["encoder"])
+            self.loss.representation.load_state_dict(state["representation"])
+            self.repr_optimizer.load_state_dict(state["repr_optimizer"])
+            if state["repr_buffer"] is not None:
+                from tensordict import TensorDict
+
+                items = TensorDict(state["repr_buffer"])
+                self.repr_buffer.buffer.extend(items.auto_batch_size_(batch_dims=2))
+
+    def save(self) -> None:
+        atomic_save(self.state_dict(), self.run_dir / CHECKPOINT)
+
+    # ----- one iteration -----------------------------------------------------------------------
+    def shaping_coefficient(self, frames_done: int) -> float:
+        horizon = self.cfg.shaping.horizon_frames
+        return max(0.0, 1.0 - frames_done / horizon) if horizon > 0 else 0.0
+
+    def _prepare(self, batch: TensorDictBase, frames_done: int) -> dict:
+        it, info = self.iteration, self.info
+        check_finite(batch.get(("agents", "observation")), "the observation", it)
+        check_finite(batch.get(("next", "agents", "observation")), "the next observation", it)
+        sparse = batch.get(("next", *info.sparse_reward_key))
+        stats = {}
+        if info.shaped_reward_key is not None:
+            shaped = batch.get(("next", *info.shaped_reward_key))
+            lam = self.shaping_coefficient(frames_done)
+            batch.set(("next", "agents", "reward"), sparse + lam * shaped)
+            stats["train/shaping_coefficient"] = lam
+            stats["train/shaped_reward_per_step"] = shaped.sum((-1, -2)).mean().item()
+        done = batch.get(("next", "done")).squeeze(-1)
+        team = sparse[..., 0, 0]  # the team's sparse reward is shared by both agents
+        returns, policies = self.tracker.update(team, done, batch.get(("agents", "policy_id"))[:, 0])
+        if returns.numel():
+            stats["train/sparse_return"] = returns.mean().item()
+            stats["train/episodes"] = returns.numel()
+            per_policy = torch.zeros(self.cfg.population).index_add_(0, policies.flatten(), returns.repeat_interleave(2))
+            counts = torch.bincount(policies.flatten(), minlength=self.cfg.population).clamp_min(1)
+            for a, r in enumerate((per_policy / counts).tolist()):
+                stats[f"policy/sparse_return_{a}"] = r
+        return stats
+
+    def _ppo(self, batch: TensorDictBase) -> dict:
+        cfg, it = self.cfg, self.iteration
+        self.loss.compute_advantage(batch)
+        rb = self.ppo_buffer
+        rb.empty()
+        rb.extend(batch.reshape(-1))
+        sums: dict[str, float] = {}
+        steps = 0
+        for _ in range(cfg.ppo.epochs):
+            for minibatch in rb:
+                loss, losses = self.loss.rl_loss(minibatch)
+                check_finite(loss.detach(), "the PPO loss", it)
+                self.rl_optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(self.loss.rl_parameters(), cfg.ppo.max_grad_norm)
+                self.rl_optimizer.step()
+                for k in ("loss_objective", "loss_critic", "loss_entropy", "entropy", "kl_approx", "clip_fraction"):
+                    if k in losses.keys():
+                        sums[k] = sums.get(k, 0.0) + losses[k].detach().float().mean().item()
+                steps += 1
+        return {f"ppo/{k}": v / steps for k, v in sums.items()}
+
+    def _representation_step(self) -> dict:
+        cfg, it = self.cfg, self.iteration
+        stats = {}
+        for _ in range(cfg.p2r.steps):
+            trajectories = self.repr_buffer.sample(cfg.p2r.trajectories).to(cfg.device)
+            loss, losses, _ = self.loss.representation_loss(trajectories)
+            check_finite(loss.detach(), "the representation loss", it)
+            self.repr_optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.repr_optimizer.step()
+            stats["repr/loss"] = loss.item()
+        with torch.no_grad():
+            z = self.loss.embed(self.repr_buffer.sample(cfg.p2r.trajectories).to(cfg.device))
+            check_finite(z, "the policy embeddings", it)
+            self.population.conditioning.set_embeddings(self.loss.policy_embeddings(z))
+        self.repr_buffer.clear()
+        stats["repr/embedding_norm"] = self.population.conditioning.embedding_table.norm(dim=-1).mean().item()
+        return stats
+
+    def run(self) -> dict:
+        cfg = self.cfg
+        remaining = (self.iterations - self.iteration) * self.frames_per_batch
+        if remaining <= 0:
+            return self.finish()
+        self.population.conditioning.repair(random_derangement(cfg.population, self.generator))
+        collector = self._make_collector(remaining)
+        bar = tqdm(total=self.iterations, initial=self.iteration, desc="iterations", unit="it", dynamic_ncols=True)
+        last_return = float("nan")
+        t0 = time.perf_counter()
+        try:
+            for batch in collector:
+                self.iteration += 1
+                frames_done = (self.iteration - 1) * self.frames_per_batch
+                t_collect = time.perf_counter() - t0
+                batch = batch.reshape(-1, batch.shape[-1])
+                stats = self._prepare(batch, frames_done)
+                if self.repr_buffer is not None:
+                    self.repr_buffer.extend(batch)
+                t1 = time.perf_counter()
+                stats.update(self._ppo(batch))
+                if self.repr_buffer is not None and self.schedule.due(self.iteration):
+                    stats.update(self._representation_step())
+                t_train = time.perf_counter() - t1
+                self.population.conditioning.repair(random_derangement(cfg.population, self.generator))
+                collector.update_policy_weights_()
+                stats.update(
+                    {
+                        "train/frames": self.iteration * self.frames_per_batch,
+                        "time/collect_s": t_collect,
+                        "time/train_s": t_train,
+                        "time/fps": self.frames_per_batch / max(t_collect + t_train, 1e-9),
+                    }
+                )
+                self.logger.log_metrics(stats, step=self.iteration)
+                last_return = stats.get("train/sparse_return", last_return)
+                bar.set_postfix(sparse_return=f"{last_return:.1f}", refresh=False)
+                bar.update(1)
+                if self.iteration % cfg.checkpoint_every == 0 or self.iteration == self.iterations:
+                    self.save()
+                t0 = time.perf_counter()
+        finally:
+            bar.close()
+            collector.shutdown()
+        return self.finish()
+
+    # ----- the end -----------------------------------------------------------------------------
+    def finish(self) -> dict:
+        self.save()
+        summary = {"iterations": self.iteration, "frames": self.iteration * self.frames_per_batch}
+        curve = read_scalar(self.log_dir, "train/sparse_return")
+        if curve:
+            tail = [v for _, v in curve[-max(1, len(curve) // 10):]]
+            summary["final_sparse_return"] = sum(tail) / len(tail)
+            self.plot_returns(curve)
+        summary.update(self.evaluate())
+        (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+        return summary
+
+    def plot_returns(self, curve) -> None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        steps, values = zip(*curve)
+        frames = [s * self.frames_per_batch / 1e6 for s in steps]
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        ax.plot(frames, values)
+        ax.set_xlabel("env frames (millions)")
+        ax.set_ylabel("sparse return per episode")
+        ax.set_title(f"{self.cfg.env} {self.cfg.layout}, population {self.cfg.population}, encoder {self.cfg.encoder}")
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(self.run_dir / "returns.png", dpi=120)
+        plt.close(fig)
+
+    @torch.no_grad()
+    def evaluate(self) -> dict:
+        """A few test episodes per policy with a fresh pairing: their returns and, with an encoder,
+        their embeddings and CRPB (written to ``final_embeddings.pt``/``.json``)."""
+        cfg, info = self.cfg, self.info
+        num_envs = cfg.population * cfg.eval.episodes_per_policy
+        conditioning = self.population.conditioning
+        saved = conditioning.pairing.clone()
+        policy = self.population.collection_policy()
+        conditioning.pairing = conditioning.pairing.new_zeros(num_envs, 2)
+        conditioning.repair(random_derangement(cfg.population, self.generator))
+        try:
+            collector = Collector(
+                self.make_env(num_envs=num_envs, seed=cfg.seed + 999_983),
+                policy,
+                frames_per_batch=num_envs * info.horizon,
+                total_frames=num_envs * info.horizon,
+                device=cfg.device,
+                auto_register_policy_transforms=False,
+            )
+            batch = next(iter(collector)).reshape(num_envs, -1)
+            collector.shutdown()
+        finally:
+            conditioning.pairing = saved
+        sparse = batch.get(("next", *info.sparse_reward_key))[..., 0, 0]
+        first_episode = batch.get(("collector", "traj_ids")) == batch.get(("collector", "traj_ids"))[:, :1]
+        result = {"eval_sparse_return": (sparse * first_episode).sum(-1).mean().item()}
+        if self.loss.encoder is not None:
+            segments = by_policy(agent_segments(batch, info.horizon, info.num_actions), cfg.population)
+            z = self.loss.embed(segments.transpose(0, 1).to(cfg.device))  # [A, K, d]
+            from torchrl_p2r.metrics import crpb
+
+            labels = torch.arange(cfg.population)[:, None].expand(z.shape[:2])
+            value = float(crpb(z.flatten(0, 1).double(), labels.flatten(), c=self.loss.curvature))
+            torch.save({"embedding": z.cpu(), "policy_id": labels, "crpb": value}, self.run_dir / "final_embeddings.pt")
+            (self.run_dir / "final_embeddings.json").write_text(
+                json.dumps({"crpb": value, "embedding": z.cpu().tolist(), "policy_id": labels.tolist()})
+            )
+            result["crpb"] = value
+        return result
+
+
+
+class ConfigError(ValueError):
+    """A config option with a value outside what is allowed; the message names both."""
+
+
+ENVS = ("overcooked", "pommerman")
+ENCODERS = ("p2r", "none")
+MODES = ("con", "dis", "ens")
+LOGGERS = ("csv", "wandb")
+OPPONENTS = ("population", "simple_agent")
+
+
+def _choice(cfg, key: str, allowed) -> None:
+    value = OmegaConf.select(cfg, key)
+    if value not in allowed:
+        raise ConfigError(f"{key}={value!r} is not allowed; choose one of {', '.join(map(str, allowed))}")
+
+
+def _positive_int(cfg, key: str, minimum: int = 1) -> int:
+    value = OmegaConf.select(cfg, key)
+    if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
+        raise ConfigError(f"{key}={value!r} must be an integer >= {minimum}")
+    return value
+
+
+def validate_config(cfg: DictConfig) -> None:
+    """Fail before any work on a config the loop cannot run, naming the option and its allowed values."""
+    _choice(cfg, "env", ENVS)
+    if cfg.env == "overcooked":
+        from envs.overcooked.layouts import PAPER_LAYOUTS
+
+        _choice(cfg, "layout", tuple(PAPER_LAYOUTS))
+    _choice(cfg, "encoder", ENCODERS)
+    _choice(cfg, "p2r.mode", MODES)
+    _choice(cfg, "logger", LOGGERS)
+    _choice(cfg, "opponent", OPPONENTS)
+    if cfg.opponent == "simple_agent" and cfg.env != "pommerman":
+        raise ConfigError(f"opponent=simple_agent needs env=pommerman, got env={cfg.env!r}")
+    population = _positive_int(cfg, "population", 2)
+    workers = max(1, _positive_int(cfg, "collector.workers", 0))
+    num_envs = _positive_int(cfg, "num_envs")
+    steps = _positive_int(cfg, "steps_per_batch")
+    frames = _positive_int(cfg, "frames")
+    for key in ("ppo.epochs", "ppo.minibatches", "checkpoint_every", "eval.episodes_per_policy"):
+        _positive_int(cfg, key)
+    if num_envs % (population * workers):
+        raise ConfigError(
+            f"num_envs={num_envs} must be a multiple of population x collector.workers = {population} x {workers}"
+            " (every worker's envs are split into one block per policy)"
+        )
+    per_batch = num_envs * steps
+    if frames % per_batch:
+        raise ConfigError(
+            f"frames={frames} must be a multiple of num_envs x steps_per_batch = {per_batch}; "
+            f"e.g. frames={max(1, round(frames / per_batch)) * per_batch}"
+        )
+    if per_batch % cfg.ppo.minibatches:
+        raise ConfigError(f"ppo.minibatches={cfg.ppo.minibatches} must divide num_envs x steps_per_batch = {per_batch}")
+    if cfg.encoder == "p2r":
+        segment = _positive_int(cfg, "p2r.segment_len")
+        _positive_int(cfg, "p2r.window")
+        _positive_int(cfg, "p2r.trajectories", 2)
+        _positive_int(cfg, "p2r.embedding_dim")
+        if steps % segment:
+            raise ConfigError(f"steps_per_batch={steps} must be a multiple of p2r.segment_len={segment}")
+    try:
+        torch.device(cfg.device)
+    except RuntimeError as err:
+        raise ConfigError(f"device={cfg.device!r} is not a torch device (e.g. cpu, cuda, cuda:0): {err}") from None
+
+
+def p2r_representation(cfg: DictConfig, feature_dim: int):
+    """``() -> (P2REncoder, P2RLoss)`` for the config's P2R options."""
+    from torchrl_p2r.encoders.p2r import P2REncoder
+    from torchrl_p2r.objectives.p2r import P2RLoss
+
+    def make():
+        encoder = P2REncoder(
+            feature_dim,
+            cfg.p2r.window,
+            tuple(cfg.p2r.hidden),
+            cfg.p2r.embedding_dim,
+            c=cfg.p2r.curvature,
+        )
+        loss = P2RLoss(mode=cfg.p2r.mode, beta=cfg.p2r.beta, epsilon=cfg.p2r.epsilon, mu=cfg.p2r.mu, c=cfg.p2r.curvature)
+        return encoder, loss
+
+    return make

@@ -1,0 +1,242 @@
+"""A population of policies evaluated in one batched pass, the pairing schedule and the embedding table.
+
+Every policy's actor and critic have the same shape, so their parameters are stacked along a leading
+policy dimension ``[A, ...]``. A forward pass routes each row to its policy's slice: rows are scattered
+into a padded ``[A, max_rows, features]`` block and every layer is one ``torch.baddbmm`` for all
+policies together (no Python loop over policies).
+
+Pairing (Algorithm 1, cooperative form): the E envs are cut into A equal blocks; in block ``b`` slot 0
+is policy ``b`` and slot 1 is policy ``σ(b)``, with σ a fresh random derangement every iteration, so
+every policy plays both slots with a partner other than itself and gets the same number of steps.
+Each agent's input is its observation ⊕ its partner's current embedding, read from the embedding
+table in tangent coordinates at the origin (``logmap0``) and detached: no RL gradient reaches the
+encoder.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from torch import nn
+from torchrl.modules import ProbabilisticActor
+from torch.distributions import Categorical
+
+AGENTS = "agents"
+POLICY_ID = (AGENTS, "policy_id")
+PARTNER_ID = (AGENTS, "partner_id")
+PARTNER_EMBEDDING = (AGENTS, "partner_embedding")
+
+
+def route(policy_id: torch.Tensor, num_policies: int) -> tuple[torch.Tensor, int]:
+    """Each row's position inside its policy's group, and the size of the largest group."""
+    if policy_id.numel() and (policy_id.min() < 0 or policy_id.max() >= num_policies):
+        raise ValueError(
+            f"policy_id must lie in [0, {num_policies}), got values in "
+            f"[{int(policy_id.min())}, {int(policy_id.max())}]"
+        )
+    one_hot = nn.functional.one_hot(policy_id, num_policies)
+    position = (one_hot.cumsum(0) - 1).gather(1, policy_id[:, None]).squeeze(1)
+    return position, int(one_hot.sum(0).max()) if policy_id.numel() else 0
+
+
+class StackedMLP(nn.Module):
+    """``num_policies`` MLPs of one shape with stacked parameters; ``forward(x, policy_id)`` routes rows.
+
+    ``x`` is ``[..., in_features]`` and ``policy_id`` the matching ``[...]`` int64 tensor; the
+    output is ``[..., out_features]``, row ``i`` computed by policy ``policy_id[i]``'s MLP.
+    """
+
+    def __init__(
+        self,
+        num_policies: int,
+        in_features: int,
+        out_features: int,
+        num_cells: tuple[int, ...] = (64, 64),
+        activation: type[nn.Module] = nn.Tanh,
+        out_scale: float = 1.0,
+    ):
+        super().__init__()
+        self.num_policies = num_policies
+        sizes = [in_features, *num_cells, out_features]
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+            # nn.Linear's default init, drawn for all policies at once; the last layer is scaled down
+            # (out_scale) so a fresh actor starts near uniform, as PPO implementations usually do.
+            bound = 1.0 / math.sqrt(fan_in)
+            if i == len(sizes) - 2:
+                bound *= out_scale
+            self.weights.append(nn.Parameter(torch.empty(num_policies, fan_in, fan_out).uniform_(-bound, bound)))
+            self.biases.append(nn.Parameter(torch.empty(num_policies, 1, fan_out).uniform_(-bound, bound)))
+        self.activation = activation()
+
+    @property
+    def in_features(self) -> int:
+        return self.weights[0].shape[1]
+
+    @property
+    def out_features(self) -> int:
+        return self.weights[-1].shape[2]
+
+    def forward(self, x: torch.Tensor, policy_id: torch.Tensor) -> torch.Tensor:
+        if x.shape[:-1] != policy_id.shape:
+            raise ValueError(f"x {tuple(x.shape)} and policy_id {tuple(policy_id.shape)} must share leading dims")
+        lead = x.shape[:-1]
+        rows, ids = x.reshape(-1, x.shape[-1]), policy_id.reshape(-1)
+        position, width = route(ids, self.num_policies)
+        h = rows.new_zeros(self.num_policies, width, rows.shape[-1])
+        h[ids, position] = rows
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            h = torch.baddbmm(b, h, w)
+            if i < last:
+                h = self.activation(h)
+        return h[ids, position].reshape(*lead, self.out_features)
+
+    def member(self, index: int) -> nn.Sequential:
+        """Policy ``index`` as a plain ``nn.Sequential`` of ``nn.Linear`` (a copy, for checks and export)."""
+        layers: list[nn.Module] = []
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            linear = nn.Linear(w.shape[1], w.shape[2])
+            with torch.no_grad():
+                linear.weight.copy_(w[index].T)
+                linear.bias.copy_(b[index, 0])
+            layers.append(linear)
+            if i < len(self.weights) - 1:
+                layers.append(type(self.activation)())
+        return nn.Sequential(*layers)
+
+
+class PopulationActor(nn.Module):
+    """Logits ``[..., 2, K]`` from own observation ⊕ partner embedding, per agent, by its policy."""
+
+    def __init__(self, num_policies, observation_dim, embedding_dim, num_actions, num_cells, obs_scale):
+        super().__init__()
+        self.obs_scale = obs_scale
+        self.net = StackedMLP(num_policies, observation_dim + embedding_dim, num_actions, num_cells, out_scale=0.01)
+
+    def forward(self, observation, partner_embedding, policy_id):
+        obs = observation.flatten(policy_id.ndim) * self.obs_scale
+        return self.net(torch.cat([obs, partner_embedding], -1), policy_id)
+
+
+class PopulationCritic(nn.Module):
+    """Centralised value per agent: own observation ⊕ partner's observation ⊕ partner embedding.
+
+    Both agents' views together are the global state, ordered from the valued agent's side, so one
+    critic per policy serves either slot.
+    """
+
+    def __init__(self, num_policies, observation_dim, embedding_dim, num_cells, obs_scale):
+        super().__init__()
+        self.obs_scale = obs_scale
+        self.net = StackedMLP(num_policies, 2 * observation_dim + embedding_dim, 1, num_cells)
+
+    def forward(self, observation, partner_embedding, policy_id):
+        obs = observation.flatten(policy_id.ndim) * self.obs_scale
+        both = torch.cat([obs, obs.flip(-2)], -1)  # the agent dim is -2: [..., 2, D]
+        return self.net(torch.cat([both, partner_embedding], -1), policy_id)
+
+
+def random_derangement(n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    """A uniformly random permutation of ``range(n)`` with no fixed point (rejection sampling)."""
+    if n < 2:
+        raise ValueError(f"a derangement needs at least 2 elements, got n={n}")
+    while True:  # accepted with probability ~1/e, so ~2.7 draws on average
+        perm = torch.randperm(n, generator=generator)
+        if not (perm == torch.arange(n)).any():
+            return perm
+
+
+def block_assignment(num_envs: int, partner_of: torch.Tensor) -> torch.Tensor:
+    """``policy_id [num_envs, 2]``: block ``b`` of the envs has policies ``(b, partner_of[b])``."""
+    num_policies = partner_of.numel()
+    if num_envs % num_policies:
+        raise ValueError(f"num_envs={num_envs} must be a multiple of the population size {num_policies}")
+    block = torch.arange(num_envs) // (num_envs // num_policies)
+    return torch.stack([block, partner_of[block]], -1)
+
+
+class PartnerConditioning(TensorDictModuleBase):
+    """Writes each agent's policy id, partner id and partner embedding (tangent, detached) for collection.
+
+    Holds the current pairing ``[num_envs, 2]`` and the embedding table ``[A, d]`` as buffers, so
+    collector workers receive them with the weights (``update_policy_weights_``).
+    """
+
+    def __init__(self, num_envs: int, num_policies: int, embedding_dim: int):
+        super().__init__()
+        self.in_keys = []
+        self.out_keys = [POLICY_ID, PARTNER_ID, PARTNER_EMBEDDING]
+        self.register_buffer("pairing", block_assignment(num_envs, torch.roll(torch.arange(num_policies), 1)))
+        self.register_buffer("embedding_table", torch.zeros(num_policies, embedding_dim))
+
+    def repair(self, partner_of: torch.Tensor) -> None:
+        self.pairing.copy_(block_assignment(self.pairing.shape[0], partner_of))
+
+    def set_embeddings(self, tangent: torch.Tensor) -> None:
+        if not torch.isfinite(tangent).all():
+            raise FloatingPointError("non-finite policy embedding; refusing to condition the population on it")
+        self.embedding_table.copy_(tangent.detach())
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        env_shape = tensordict.batch_size
+        if env_shape[-1:] != self.pairing.shape[:1]:
+            raise ValueError(f"expected {self.pairing.shape[0]} envs in the batch, got batch_size {tuple(env_shape)}")
+        policy_id = self.pairing.expand(*env_shape, 2)
+        partner_id = policy_id.flip(-1)
+        tensordict.set(POLICY_ID, policy_id.clone())
+        tensordict.set(PARTNER_ID, partner_id.clone())
+        tensordict.set(PARTNER_EMBEDDING, self.embedding_table[partner_id])
+        return tensordict
+
+
+class Population(nn.Module):
+    """A policies for a 2-agent group: the stacked actor and critic as TorchRL modules.
+
+    ``actor`` (a ``ProbabilisticActor``) and ``critic`` read the recorded ``policy_id`` and
+    ``partner_embedding`` keys, so PPO recomputes exactly what was collected; ``collection_policy``
+    puts ``conditioning`` in front to write those keys from the live pairing and table.
+    """
+
+    def __init__(
+        self,
+        num_policies: int,
+        num_envs: int,
+        observation_dim: int,
+        num_actions: int,
+        embedding_dim: int,
+        actor_cells=(64, 64),
+        critic_cells=(64, 64),
+        obs_scale: float = 1.0,
+        action_spec=None,
+    ):
+        super().__init__()
+        if num_policies < 2:
+            raise ValueError(f"population size must be at least 2, got {num_policies}")
+        self.num_policies = num_policies
+        obs_key = (AGENTS, "observation")
+        self.conditioning = PartnerConditioning(num_envs, num_policies, embedding_dim)
+        actor_module = TensorDictModule(
+            PopulationActor(num_policies, observation_dim, embedding_dim, num_actions, actor_cells, obs_scale),
+            in_keys=[obs_key, PARTNER_EMBEDDING, POLICY_ID],
+            out_keys=[(AGENTS, "logits")],
+        )
+        self.actor = ProbabilisticActor(
+            actor_module,
+            in_keys={"logits": (AGENTS, "logits")},
+            out_keys=[(AGENTS, "action")],
+            distribution_class=Categorical,
+            return_log_prob=True,
+            spec=action_spec,
+        )
+        self.critic = TensorDictModule(
+            PopulationCritic(num_policies, observation_dim, embedding_dim, critic_cells, obs_scale),
+            in_keys=[obs_key, PARTNER_EMBEDDING, POLICY_ID],
+            out_keys=[(AGENTS, "state_value")],
+        )
+
+    def collection_policy(self) -> TensorDictSequential:
+        return TensorDictSequential(self.conditioning, self.actor)
