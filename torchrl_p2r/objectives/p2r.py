@@ -114,13 +114,13 @@ class P2RLoss(LossModule):
 
     def _embeddings(self, tensordict: TensorDictBase) -> torch.Tensor:
         if self.encoder is None:
-            return tensordict.get(self.tensor_keys.embedding)
+            return _read(tensordict, self.tensor_keys.embedding, "embedding")
         out = self.encoder(tensordict.select(*self.encoder.in_keys).clone(False))
-        return out.get(self.encoder.out_keys[0])
+        return _read(out, self.encoder.out_keys[0], "embedding")
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         z = self._embeddings(tensordict)
-        policy_id = tensordict.get(self.tensor_keys.policy_id)
+        policy_id = _read(tensordict, self.tensor_keys.policy_id, "policy_id")
         z, labels, num_policies = self._check(z, policy_id)
         terms = p2r_terms(z.double(), labels, num_policies, c=self.c, epsilon=self.epsilon, mu=self.mu, mode=self.mode)
         out = {}
@@ -160,6 +160,15 @@ class P2RLoss(LossModule):
         if self.mode in ("dis", "ens") and len(ids) < 2:
             raise ValueError(f"P2RLoss mode={self.mode!r} needs >= 2 distinct policies, got ids {ids.tolist()}")
         return z, labels, len(ids)
+
+
+def _read(tensordict: TensorDictBase, key: NestedKey, role: str) -> torch.Tensor:
+    if key not in tensordict.keys(include_nested=True):
+        raise KeyError(
+            f"P2RLoss reads the {role} from key {key!r}, which the input lacks "
+            f"(it has {sorted(map(str, tensordict.keys(include_nested=True, leaves_only=True)))}); rename with set_keys"
+        )
+    return tensordict.get(key)
 
 
 def p2r_terms(

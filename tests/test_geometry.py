@@ -1,0 +1,180 @@
+"""Poincaré geometry against float64 closed forms (paper eq. 2-8) and float32 edge cases."""
+
+import math
+
+import pytest
+import torch
+
+from torchrl_p2r import geometry as g
+
+CURVATURES = [0.5, 1.0, 2.0]
+
+
+def ball_points(n, d, c, max_radius=0.9, seed=0, dtype=torch.float64):
+    gen = torch.Generator().manual_seed(seed)
+    direction = torch.randn(n, d, generator=gen, dtype=dtype)
+    direction = direction / direction.norm(dim=-1, keepdim=True)
+    radius = torch.rand(n, 1, generator=gen, dtype=dtype) * max_radius
+    return direction * radius / math.sqrt(c)
+
+
+def mobius_add_eq3(x, y, c):
+    xy = (x * y).sum(-1, keepdim=True)
+    x2, y2 = (x * x).sum(-1, keepdim=True), (y * y).sum(-1, keepdim=True)
+    return ((1 + 2 * c * xy + c * y2) * x + (1 - c * x2) * y) / (1 + 2 * c * xy + c**2 * x2 * y2)
+
+
+@pytest.mark.parametrize("c", CURVATURES)
+def test_expmap0_is_eq7_and_logmap0_inverts_it(c):
+    v = torch.randn(50, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(1)) * 0.8
+    n = v.norm(dim=-1, keepdim=True)
+    expected = torch.tanh(math.sqrt(c) * n) * v / (math.sqrt(c) * n)
+    x = g.expmap0(v, c)
+    torch.testing.assert_close(x, expected, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(g.logmap0(x, c), v, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("c", CURVATURES)
+def test_mobius_add_is_eq3(c):
+    # the paper's eq. 3 prints "(1 + c‖x‖²) y"; the gyrovector sum (Ganea et al.) has (1 - c‖x‖²) y
+    x, y = ball_points(40, 5, c, seed=2), ball_points(40, 5, c, seed=3)
+    torch.testing.assert_close(g.mobius_add(x, y, c), mobius_add_eq3(x, y, c), rtol=1e-12, atol=1e-12)
+    # left cancellation (-x) ⊕ (x ⊕ y) = y
+    torch.testing.assert_close(g.mobius_add(-x, g.mobius_add(x, y, c), c), y, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("c", CURVATURES)
+def test_distance_closed_forms(c):
+    x = ball_points(30, 4, c, seed=4)
+    norm = x.norm(dim=-1)
+    expected = 2 / math.sqrt(c) * torch.atanh(math.sqrt(c) * norm)
+    torch.testing.assert_close(g.dist(torch.zeros_like(x), x, c), expected, rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(g.dist0(x, c), expected, rtol=1e-10, atol=1e-12)
+    if c == 1.0:  # eq. 2 as printed (c = 1)
+        y = ball_points(30, 4, c, seed=5)
+        arg = 1 + 2 * (x - y).pow(2).sum(-1) / ((1 - x.pow(2).sum(-1)) * (1 - y.pow(2).sum(-1)))
+        torch.testing.assert_close(g.dist(x, y, c), torch.acosh(arg), rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("c", CURVATURES)
+def test_distance_is_a_metric(c):
+    x, y, z = (ball_points(200, 3, c, max_radius=0.99, seed=s) for s in (6, 7, 8))
+    dxy, dyx = g.dist(x, y, c), g.dist(y, x, c)
+    torch.testing.assert_close(dxy, dyx, rtol=1e-10, atol=1e-10)
+    assert (g.dist(x, x, c) < 1e-7).all()
+    assert (dxy > 0).all()
+    assert (g.dist(x, z, c) <= dxy + g.dist(y, z, c) + 1e-9).all()
+    pair = g.pairwise_dist(x[:10], c)
+    torch.testing.assert_close(pair[3, 7], g.dist(x[3], x[7], c))
+
+
+@pytest.mark.parametrize("c", CURVATURES)
+def test_parallel_transport_identity_eq6(c):
+    x = ball_points(30, 5, c, max_radius=0.8, seed=9)
+    y = torch.randn(30, 5, dtype=torch.float64, generator=torch.Generator().manual_seed(10)) * 0.5
+    lam0_over_lamx = 2 / g.lambda_x(x, c, keepdim=True)
+    lhs = g.logmap(x, g.mobius_add(x, g.expmap0(y, c), c), c)
+    torch.testing.assert_close(lhs, lam0_over_lamx * y, rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(g.transport0(x, y, c), lam0_over_lamx * y, rtol=1e-12, atol=1e-12)
+    # eq. 9: exp_x(P_{0->x}(log_0 b)) is the Möbius sum x ⊕ b
+    b = ball_points(30, 5, c, max_radius=0.7, seed=11)
+    torch.testing.assert_close(
+        g.expmap(x, g.transport0(x, g.logmap0(b, c), c), c), g.mobius_add(x, b, c), rtol=1e-9, atol=1e-9
+    )
+
+
+@pytest.mark.parametrize("c", CURVATURES)
+def test_mobius_matvec_is_eq8(c):
+    x = ball_points(25, 6, c, seed=12)
+    m = torch.randn(4, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(13))
+    mx = x @ m.T
+    xn, mxn = x.norm(dim=-1, keepdim=True), mx.norm(dim=-1, keepdim=True)
+    expected = torch.tanh(mxn / xn * torch.atanh(math.sqrt(c) * xn)) * mx / (math.sqrt(c) * mxn)
+    torch.testing.assert_close(g.mobius_matvec(m, x, c), expected, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("c", CURVATURES)
+def test_gyromidpoint(c):
+    x = ball_points(12, 3, c, seed=14).reshape(4, 3, 3)
+    w = torch.rand(4, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(15)) + 0.1
+    # one point is its own midpoint, whatever its weight
+    torch.testing.assert_close(g.gyromidpoint(x[:, :1], w[:, :1] * 7, c), x[:, 0], rtol=1e-9, atol=1e-9)
+    # only relative weights matter, and a zero weight removes a point
+    torch.testing.assert_close(g.gyromidpoint(x, w, c), g.gyromidpoint(x, 3.5 * w, c), rtol=1e-9, atol=1e-9)
+    w0 = w.clone()
+    w0[:, 2] = 0
+    torch.testing.assert_close(g.gyromidpoint(x, w0, c), g.gyromidpoint(x[:, :2], w[:, :2], c), rtol=1e-9, atol=1e-9)
+    # the midpoint of x and -x is the origin; of two points it lies on their geodesic, halfway
+    p = x[:, 0]
+    torch.testing.assert_close(g.gyromidpoint(torch.stack([p, -p], 1), None, c), torch.zeros_like(p), atol=1e-9, rtol=0)
+    q = x[:, 1]
+    m = g.gyromidpoint(torch.stack([p, q], 1), None, c)
+    torch.testing.assert_close(g.dist(p, m, c), g.dist(m, q, c), rtol=1e-8, atol=1e-9)
+    torch.testing.assert_close(g.dist(p, m, c) * 2, g.dist(p, q, c), rtol=1e-8, atol=1e-9)
+
+
+def test_gyromidpoint_rejects_mismatched_weights():
+    with pytest.raises(ValueError, match=r"weights must have shape \(2, 3\)"):
+        g.gyromidpoint(torch.zeros(2, 3, 4), torch.ones(2, 4))
+
+
+def boundary_points(n, d, seed=0):
+    """float32 points at norm 1 - 1e-7 (as close to the unit sphere as float32 allows)."""
+    x = torch.randn(n, d, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
+    return (x / x.norm(dim=-1, keepdim=True) * (1 - 1e-7)).float()
+
+
+def assert_finite_with_grad(fn, *inputs):
+    inputs = [t.clone().requires_grad_() for t in inputs]
+    out = fn(*inputs)
+    assert torch.isfinite(out).all(), out
+    out.sum().backward()
+    assert inputs[0].grad is not None
+    for t in inputs:
+        assert t.grad is None or torch.isfinite(t.grad).all(), t.grad
+
+
+@pytest.mark.parametrize(
+    "name, fn",
+    [
+        ("dist", lambda x, y: g.dist(x, y)),
+        ("dist to itself", lambda x, y: g.dist(x, x)),
+        ("pairwise_dist", lambda x, y: g.pairwise_dist(torch.cat([x, y]))),
+        ("dist0", lambda x, y: g.dist0(x)),
+        ("logmap0", lambda x, y: g.logmap0(x)),
+        ("logmap", lambda x, y: g.logmap(x, y)),
+        ("mobius_add", lambda x, y: g.mobius_add(x, y)),
+        ("mobius_matvec", lambda x, y: g.mobius_matvec(torch.ones(3, 4) / 2, x)),
+        ("transport0", lambda x, y: g.transport0(x, y)),
+        ("expmap", lambda x, y: g.expmap(x, y)),
+        ("gyromidpoint", lambda x, y: g.gyromidpoint(torch.stack([x, y], 1), torch.rand(x.shape[0]).expand(2, -1).T)),
+        ("project", lambda x, y: g.project(x)),
+        ("lambda_x", lambda x, y: g.lambda_x(x)),
+    ],
+)
+def test_float32_finite_at_the_boundary(name, fn):
+    assert_finite_with_grad(fn, boundary_points(16, 4, seed=1), boundary_points(16, 4, seed=2))
+
+
+@pytest.mark.parametrize("scale", [1e3, 1e10, 1e30])
+def test_float32_expmap0_of_huge_tangent_vectors(scale):
+    v = torch.randn(8, 5, generator=torch.Generator().manual_seed(3)) * scale
+    x = g.expmap0(v)
+    assert torch.isfinite(x).all()
+    assert (x.norm(dim=-1) < 1).all()
+    # saturated, but it still points along v
+    v64 = v.double()
+    torch.testing.assert_close(x / x.norm(dim=-1, keepdim=True), (v64 / v64.norm(dim=-1, keepdim=True)).float())
+    assert_finite_with_grad(lambda t: g.dist0(g.expmap0(t)), v)
+    assert_finite_with_grad(lambda t: g.expmap0(t), torch.zeros(2, 5))
+
+
+@pytest.mark.parametrize("bad", [0, -1.0, float("nan"), float("inf")])
+def test_curvature_must_be_positive(bad):
+    with pytest.raises(ValueError, match=r"curvature c must be a finite number > 0.*c=" + str(bad)[:3]):
+        g.dist0(torch.zeros(2), bad)
+
+
+def test_curvature_must_be_a_number():
+    with pytest.raises(TypeError, match="curvature c must be a positive number, got 'one'"):
+        g.check_curvature("one")

@@ -1,0 +1,82 @@
+"""MobiusLinear (eq. 8-9) and HyperbolicMLP (eq. 10) against the equations written out in float64."""
+
+import math
+import warnings
+
+import pytest
+import torch
+
+from torchrl_p2r import geometry as g
+from torchrl_p2r.nn import HyperbolicMLP, MobiusLinear
+from torchrl_p2r.optim import riemannian_optimizer
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore", DeprecationWarning)
+    import geoopt
+
+
+def random_bias_(layer, radius, seed):
+    with torch.no_grad():
+        b = torch.randn(layer.out_features, generator=torch.Generator().manual_seed(seed), dtype=layer.bias.dtype)
+        layer.bias.copy_(b / b.norm() * radius / math.sqrt(layer.c))
+
+
+def eq8_eq9(layer, x):
+    """(M ⊗ x) ⊕ b, the bias applied as exp_y(P_{0->y}(log_0 b)) (eq. 9)."""
+    y = g.mobius_matvec(layer.weight, x, layer.c)
+    return g.expmap(y, g.transport0(y, g.logmap0(layer.bias, layer.c), layer.c), layer.c)
+
+
+@pytest.mark.parametrize("c", [0.7, 1.0, 1.5])
+def test_mobius_linear_is_eq8_with_eq9_bias(c):
+    layer = MobiusLinear(5, 3, c=c).double()
+    random_bias_(layer, 0.6, seed=0)
+    x = g.expmap0(torch.randn(20, 5, dtype=torch.float64, generator=torch.Generator().manual_seed(1)), c)
+    torch.testing.assert_close(layer(x), eq8_eq9(layer, x), rtol=1e-9, atol=1e-9)
+    u = g.logmap0(x, c)
+    torch.testing.assert_close(layer.forward_tangent(u), layer(x), rtol=1e-9, atol=1e-9)
+
+
+def test_mobius_linear_parameters():
+    layer = MobiusLinear(4, 2, c=2.0)
+    assert isinstance(layer.bias, geoopt.ManifoldParameter)
+    assert isinstance(layer.bias.manifold, geoopt.PoincareBall)
+    assert math.isclose(float(layer.bias.manifold.c), 2.0, rel_tol=1e-6)
+    assert layer.weight.shape == (2, 4)
+    assert MobiusLinear(4, 2, bias=False).bias is None
+    with pytest.raises(ValueError, match="out_features must be a positive int, got 0"):
+        MobiusLinear(4, 0)
+    with pytest.raises(ValueError, match="curvature c must be a finite number > 0"):
+        MobiusLinear(4, 2, c=-1.0)
+
+
+@pytest.mark.parametrize("c", [0.5, 1.0])
+def test_hyperbolic_mlp_is_eq10(c):
+    torch.manual_seed(0)
+    mlp = HyperbolicMLP(6, [8, 7], 3, c=c, activation_class=torch.nn.Tanh).double()
+    for i, layer in enumerate(mlp.layers):
+        random_bias_(layer, 0.5, seed=10 + i)
+    x = g.expmap0(torch.randn(15, 6, dtype=torch.float64) * 0.7, c)
+    h = x
+    for i, layer in enumerate(mlp.layers):
+        h = eq8_eq9(layer, h)
+        if i < len(mlp.layers) - 1:  # φ^⊗(h) = exp_0(φ(log_0 h)) between layers
+            h = g.expmap0(torch.tanh(g.logmap0(h, c)), c)
+    torch.testing.assert_close(mlp(x), h, rtol=1e-8, atol=1e-9)
+    torch.testing.assert_close(mlp.forward_tangent(g.logmap0(x, c)), h, rtol=1e-8, atol=1e-9)
+
+
+def test_hyperbolic_mlp_output_stays_in_ball_and_trains():
+    torch.manual_seed(0)
+    mlp = HyperbolicMLP(4, [16], 2)
+    for scale in (0.0, 1.0, 1e6, 1e30):
+        out = mlp.forward_tangent(torch.randn(32, 4) * scale)
+        assert torch.isfinite(out).all() and (out.norm(dim=-1) < 1).all()
+    # a Riemannian step with a huge learning rate keeps every Möbius bias inside the ball
+    opt = riemannian_optimizer(mlp, lr=10.0)
+    for _ in range(5):
+        opt.zero_grad()
+        g.dist0(mlp.forward_tangent(torch.randn(32, 4))).sum().neg().backward()
+        opt.step()
+    for layer in mlp.layers:
+        assert torch.isfinite(layer.bias).all() and layer.bias.norm() < 1

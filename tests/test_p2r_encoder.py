@@ -1,0 +1,147 @@
+"""P2REncoder: the ball, masking, windows, eq. 10 at T = W, keys and bad input."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_p2r import P2REncoder
+from torchrl_p2r import geometry as g
+
+F, W = 5, 4
+
+
+def make_encoder(**kw):
+    torch.manual_seed(0)
+    enc = P2REncoder(F, W, hidden=(16, 12), embedding_dim=3, **kw)
+    with torch.no_grad():  # move the Möbius biases off the origin so they matter
+        for layer in enc.module.mlp.layers:
+            layer.bias.copy_(g.expmap0(torch.randn(layer.out_features) * 0.3))
+    return enc
+
+
+def trajectories(*shape, seed=0, dtype=torch.float32):
+    return torch.randn(*shape, F, generator=torch.Generator().manual_seed(seed), dtype=dtype)
+
+
+def full_mask(x):
+    return torch.ones(x.shape[:-1], dtype=torch.bool)
+
+
+@pytest.mark.parametrize("scale", [0.0, 1.0, 1e3, 1e30])
+def test_output_inside_the_ball(scale):
+    enc = make_encoder()
+    x = trajectories(7, 9) * scale
+    mask = full_mask(x)
+    mask[0, 3:] = False
+    z = enc.embed(x, mask)
+    assert z.shape == (7, 3)
+    assert torch.isfinite(z).all()
+    assert (z.norm(dim=-1) < 1).all()
+
+
+def test_any_batch_shape_and_tensordict_face():
+    enc = make_encoder()
+    x = trajectories(2, 3, 8)
+    td = TensorDict({"trajectory": x, "trajectory_mask": full_mask(x)}, batch_size=[2, 3])
+    out = enc(td)["embedding"]
+    assert out.shape == (2, 3, 3)
+    torch.testing.assert_close(out.reshape(6, 3), enc.embed(x.reshape(6, 8, F), full_mask(x).reshape(6, 8)))
+    torch.testing.assert_close(enc.embed(x[0, 0], full_mask(x[0, 0])), out[0, 0])  # unbatched [T, F]
+
+
+def test_padding_never_changes_the_result():
+    enc = make_encoder()
+    x = trajectories(6, 10)
+    z = enc.embed(x, full_mask(x))
+    # padded steps appended, with arbitrary content
+    padded = torch.cat([x, trajectories(6, 7, seed=1) * 100], dim=1)
+    mask = full_mask(padded)
+    mask[:, 10:] = False
+    torch.testing.assert_close(enc.embed(padded, mask), z)
+    # masked steps in the middle: their content does not matter
+    holes = full_mask(x)
+    holes[:, [2, 5]] = False
+    garbage = x.clone()
+    garbage[:, [2, 5]] = 1e6
+    torch.testing.assert_close(enc.embed(garbage, holes), enc.embed(x, holes))
+
+
+def test_shuffled_windows_with_padded_windows():
+    enc = make_encoder()
+    x = trajectories(5, 4 * W)
+    mask = full_mask(x)
+    mask[:, 3 * W :] = False  # the last window is padding
+    mask[1, 2 * W + 1 :] = False  # a partly valid window
+    z = enc.embed(x, mask)
+    perm = torch.tensor([3, 1, 0, 2])
+    xs = x.reshape(5, 4, W, F)[:, perm].reshape(5, 4 * W, F)
+    ms = mask.reshape(5, 4, W)[:, perm].reshape(5, 4 * W)
+    torch.testing.assert_close(enc.embed(xs, ms), z)
+
+
+def test_trajectory_length_not_a_multiple_of_the_window():
+    enc = make_encoder()
+    x = trajectories(3, 10)  # W = 4: padded with 2 masked steps to 12
+    explicit = torch.cat([x, torch.zeros(3, 2, F)], dim=1)
+    mask = full_mask(explicit)
+    mask[:, 10:] = False
+    torch.testing.assert_close(enc.embed(x, full_mask(x)), enc.embed(explicit, mask))
+
+
+def test_single_window_is_eq10_on_the_flattened_trajectory():
+    enc = make_encoder(input_scale=0.3).double()
+    c = enc.c
+    x = trajectories(8, W, dtype=torch.float64)
+    s = enc.module.input_scale.detach()  # 0.3 as stored (float32 log, cast to float64)
+    h = g.expmap0(s * x.reshape(8, W * F), c)  # eq. 7
+    layers = enc.module.mlp.layers
+    for i, layer in enumerate(layers):
+        y = g.mobius_matvec(layer.weight, h, c)  # eq. 8
+        h = g.expmap(y, g.transport0(y, g.logmap0(layer.bias, c), c), c)  # eq. 9
+        if i < len(layers) - 1:
+            h = g.expmap0(torch.relu(g.logmap0(h, c)), c)  # φ through the origin
+    torch.testing.assert_close(enc.embed(x, full_mask(x)), h, rtol=1e-8, atol=1e-9)
+
+
+def test_input_scale_learned_or_fixed():
+    learned = make_encoder()
+    assert any(p is learned.module.log_input_scale for p in learned.parameters())
+    assert float(learned.module.input_scale.detach()) == pytest.approx(1 / (W * F) ** 0.5)
+    fixed = make_encoder(input_scale=0.25, learn_input_scale=False)
+    assert all(p is not fixed.module.log_input_scale for p in fixed.parameters())
+    assert float(fixed.module.input_scale) == pytest.approx(0.25)
+    with pytest.raises(ValueError, match="input_scale must be a finite number > 0, got -1"):
+        make_encoder(input_scale=-1.0)
+
+
+def test_configurable_keys():
+    enc = P2REncoder(F, W, in_keys=[("agents", "traj"), ("agents", "traj_mask")], out_keys=[("agents", "z")])
+    x = trajectories(4, 8)
+    td = TensorDict({"agents": {"traj": x, "traj_mask": full_mask(x)}}, batch_size=[4])
+    assert enc(td)["agents", "z"].shape == (4, 8)
+
+
+def test_bad_input_errors():
+    enc = make_encoder()
+    x = trajectories(3, 8)
+    m = full_mask(x)
+    with pytest.raises(ValueError, match=r"trajectory must have shape \[\*B, T, F\] \(rank >= 2\), got \(5,\)"):
+        enc.embed(torch.zeros(5), torch.ones(1, dtype=torch.bool))
+    with pytest.raises(ValueError, match=r"trajectory has 6 features .* feature_dim=5"):
+        enc.embed(torch.zeros(3, 8, 6), m)
+    with pytest.raises(ValueError, match=r"trajectory_mask must have shape \(3, 8\) .* got \(3, 7\)"):
+        enc.embed(x, m[:, :7])
+    with pytest.raises(TypeError, match="trajectory_mask must be a bool tensor .* got dtype torch.float32"):
+        enc.embed(x, m.float())
+    empty = m.clone()
+    empty[1] = False
+    with pytest.raises(ValueError, match=r"at least one valid step; trajectory at batch index \[1\]"):
+        enc.embed(x, empty)
+    nan = x.clone()
+    nan[0, 0, 0] = float("nan")
+    with pytest.raises(ValueError, match="NaN or infinite values in valid"):
+        enc.embed(nan, m)
+    with pytest.raises(ValueError, match="window must be a positive int, got 0"):
+        P2REncoder(F, 0)
+    with pytest.raises(ValueError, match="curvature c must be a finite number > 0 .* got c=0"):
+        P2REncoder(F, W, c=0)
