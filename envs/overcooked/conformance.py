@@ -20,7 +20,7 @@ from .dynamics import RewardParams, step
 from .layouts import Layout, parse_layout
 from .observations import featurized, lossless
 from .state import OvercookedState
-from .tables import COOK_TIME, DISH, NOTHING, ONION, SOUP, SOUP_ONIONS, LayoutTables
+from .tables import COOK_TIME, DISH, NOTHING, ONION, SOUP, SOUP_ONIONS, LayoutTables, pot_code, pot_onions_tick
 
 _NAME_TO_OBJECT = {"onion": ONION, "dish": DISH}
 _OBJECT_TO_NAME = {NOTHING: None, ONION: "onion", DISH: "dish"}
@@ -103,8 +103,9 @@ def state_from_records(records: list[dict], layout: Layout, tables: LayoutTables
             if layout.cell(*pot["pos"]) != tables.pot_cells_list[k]:
                 raise ValueError(f"pot {k} recorded at {pot['pos']}, but the layout's pot {k} is at "
                                  f"{layout.xy(tables.pot_cells_list[k])}")
-            s.pot_onions[e, k] = pot["onions"]
-            s.pot_tick[e, k] = pot["tick"]
+            if pot.get("tomatoes", 0) or not (0 <= pot["onions"] <= SOUP_ONIONS and -1 <= pot["tick"] <= COOK_TIME):
+                raise ValueError(f"pot {pot!r} cannot occur under the 2019 onion-only rules")
+            s.pots[e, k] = pot_code(pot["onions"], pot["tick"])
         for x, y, obj in rec["counters"]:
             s.objects[e, layout.cell(x, y)] = _object_code(obj)
     return s
@@ -116,7 +117,7 @@ def state_records(state: OvercookedState, layout: Layout) -> list[dict]:
     pots = layout.pot_cells
     for e in range(state.pos.shape[0]):
         pos, ori, held = state.pos[e].tolist(), state.ori[e].tolist(), state.held[e].tolist()
-        onions, ticks = state.pot_onions[e].tolist(), state.pot_tick[e].tolist()
+        onions, ticks = zip(*(pot_onions_tick(code) for code in state.pots[e, :len(pots)].tolist()))
         objects = state.objects[e].tolist()
         out.append({
             "timestep": int(state.timestep[e]),
@@ -199,7 +200,7 @@ def replay(path: str | Path, device: str = "cpu") -> list[Mismatch]:
     returns = [0.0] * len(episodes)
     for t in range(num_steps + 1):
         got = state_records(state, layout)
-        feat, loss = featurized(state, tables), lossless(state, tables, horizon)
+        feat, loss = featurized(state, tables, horizon), lossless(state, tables, horizon)
         for e, ep in enumerate(episodes):
             rec = ep.steps[t] if t < num_steps else ep.final
             mismatches += _compare_states(rec["state"], got[e], e, t)

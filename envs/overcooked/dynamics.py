@@ -1,13 +1,21 @@
-"""One batched Overcooked transition with the 2019 pot rule (spec §3, §4), in place on an OvercookedState."""
+"""One batched Overcooked transition with the 2019 pot rule (spec §3, §4), in place on an OvercookedState.
+
+Interacts are table lookups (tables.interact_outcome gives the rules): both players are looked up at once on the
+state before the step, then player 1 is looked up again, on what player 0 left, where both face the same cell;
+the dish-pickup condition of player 1 also sees player 0's changes. This is the reference's order (player 0
+first, player 1 on the mutated state) without a loop over players.
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import torch
 
-from .layouts import COUNTER, DISH_DISPENSER, ONION_DISPENSER, POT, SERVING
 from .state import OvercookedState
-from .tables import COOK_TIME, DISH, INTERACT, NOTHING, ONION, SOUP, SOUP_ONIONS, LayoutTables
+from .tables import (DELIVERED, DISH, INTERACT, NEW_HELD, NEW_OBJECT, NEW_POT, NUM_POT_CODES, PLACED_ONION,
+                     TOOK_DISH, TOOK_SOUP, LayoutTables)
+
+_POT_CODES = NUM_POT_CODES + 1
 
 
 @dataclass(frozen=True)
@@ -22,66 +30,54 @@ class RewardParams:
 
 def step(state: OvercookedState, actions: torch.Tensor, tables: LayoutTables,
          rewards: RewardParams = RewardParams()) -> tuple[torch.Tensor, torch.Tensor]:
-    """Advance every game by one joint action [E, 2]; returns (sparse, shaped) rewards per player [E, 2].
+    """Advance every game by one joint action [E, 2] (int64, already validated to be in 0..5).
 
-    Actions must already be validated (int64 in 0..5).
+    Returns (sparse, shaped) rewards per player, [E, 2] float32 each.
     """
-    E = actions.shape[0]
-    sparse = torch.zeros(E, 2, device=actions.device)
-    shaped = torch.zeros(E, 2, device=actions.device)
-    # Pot classification once, before any interact (used by the dish-pickup condition): ready + cooking + 1..2 idle.
-    useful_pots = ((state.pot_tick >= 0) | ((state.pot_onions > 0) & (state.pot_onions < SOUP_ONIONS))).sum(1)
-    interacting = actions == INTERACT
-    if bool(interacting.any()):
-        for i in (0, 1):  # player 0 first, then player 1 on the mutated state
-            _interact(state, i, interacting[:, i], tables, useful_pots, rewards, sparse, shaped)
+    out, dish_useful = _interact(state, actions, tables)
+    sparse = out[..., DELIVERED] * rewards.delivery
+    shaped = (out[..., PLACED_ONION] * rewards.placement_in_pot + dish_useful * rewards.dish_pickup
+              + out[..., TOOK_SOUP] * rewards.soup_pickup)
     _move(state, actions, tables)
-    # Environment effects: time, then automatic cooking at 3 onions and ticking up to the cook time.
     state.timestep += 1
-    tick = state.pot_tick
-    tick.masked_fill_((state.pot_onions >= SOUP_ONIONS) & (tick < 0), 0)
-    tick += ((tick >= 0) & (tick < COOK_TIME)).long()
-    return sparse, shaped
+    state.pots = tables.cook[state.pots]  # 3 onions start cooking by themselves; cooking pots tick up to 20
+    return sparse.float(), shaped.float()
 
 
-def _interact(state, i, active, tables, useful_pots, rewards, sparse, shaped):
-    target = tables.front[state.pos[:, i], state.ori[:, i]]  # the faced cell [E]
-    terrain = torch.where(active, tables.terrain[target], -1)
-    held = state.held[:, i].clone()  # a copy: the hand is overwritten below
-    empty_handed = held == NOTHING
-    on_counter = state.objects.gather(1, target[:, None]).squeeze(1)
-    at_counter = terrain == COUNTER
-    place = at_counter & ~empty_handed & (on_counter == NOTHING)
-    pick = at_counter & empty_handed & (on_counter != NOTHING)
-    take_onion = (terrain == ONION_DISPENSER) & empty_handed
-    take_dish = (terrain == DISH_DISPENSER) & empty_handed
-    # Dish pickup pays only if no dish lies on a counter and fewer dishes are held than useful pots.
-    dish_useful = (take_dish & ~(state.objects == DISH).any(1)
-                   & ((state.held == DISH).sum(1) < useful_pots))
-    pot = tables.pot_of_cell[target].clamp(min=0)[:, None]
-    onions = state.pot_onions.gather(1, pot).squeeze(1)
-    tick = state.pot_tick.gather(1, pot).squeeze(1)
-    at_pot = terrain == POT
-    take_soup = at_pot & (held == DISH) & (tick >= COOK_TIME)
-    add_onion = at_pot & (held == ONION) & (tick < 0) & (onions < SOUP_ONIONS)
-    deliver = (terrain == SERVING) & (held == SOUP)
+def _interact(state: OvercookedState, actions: torch.Tensor, tables: LayoutTables):
+    node = state.pos * 4 + state.ori
+    target = tables.front[node]  # faced cell [E, 2]
+    terrain = tables.terrain[target] * (actions == INTERACT)  # floor (no effect) unless interacting
+    obj = state.objects.gather(1, target)
+    pot_col = tables.pot_of_cell[target]
+    pot = state.pots.gather(1, pot_col)
+    base = (terrain * 4 + state.held) * 4
+    out = tables.interaction[(base + obj) * _POT_CODES + pot]  # [E, 2, 7], both on the state before the step
+    # Player 1 acts on what player 0 left: redo its lookup where both face the same cell.
+    same = target[:, 0] == target[:, 1]
+    obj1 = torch.where(same, out[:, 0, NEW_OBJECT], obj[:, 1])
+    pot1 = torch.where(same, out[:, 0, NEW_POT], pot[:, 1])
+    out[:, 1] = tables.interaction[(base[:, 1] + obj1) * _POT_CODES + pot1]
 
-    new_held = torch.where(place | add_onion | deliver, NOTHING, held)
-    new_held = torch.where(pick, on_counter, new_held)
-    new_held = torch.where(take_onion, ONION, new_held)
-    new_held = torch.where(take_dish, DISH, new_held)
-    new_held = torch.where(take_soup, SOUP, new_held)
-    state.held[:, i] = new_held
-    new_on_counter = torch.where(place, held, torch.where(pick, NOTHING, on_counter))
-    state.objects.scatter_(1, target[:, None], new_on_counter[:, None])
-    state.pot_onions.scatter_(1, pot, torch.where(take_soup, 0, onions + add_onion.long())[:, None])
-    state.pot_tick.scatter_(1, pot, torch.where(take_soup, -1, tick)[:, None])
-    sparse[:, i] = deliver * rewards.delivery
-    shaped[:, i] = (add_onion * rewards.placement_in_pot + dish_useful * rewards.dish_pickup
-                    + take_soup * rewards.soup_pickup)
+    # Dish pickup pays if no dish lies on a counter and fewer dishes are held than useful pots (pots from before the
+    # interacts; counters and hands as they are when the player acts, so after player 0 for player 1).
+    useful_pots = tables.useful_pot[state.pots].sum(1)
+    dishes_on_counters = (state.objects == DISH).sum(1)
+    after_p0 = dishes_on_counters + (out[:, 0, NEW_OBJECT] == DISH).long() - (obj[:, 0] == DISH).long()
+    counter_dishes = torch.stack([dishes_on_counters, after_p0], 1)
+    other_hand = torch.stack([state.held[:, 1], out[:, 0, NEW_HELD]], 1)  # the taker's own hand is empty
+    dish_useful = (out[..., TOOK_DISH].bool() & (counter_dishes == 0)
+                   & ((other_hand == DISH).long() < useful_pots[:, None]))
+
+    state.held = out[..., NEW_HELD].contiguous()
+    # On a shared cell player 1's result is the final one: write it for both, so the scatter has no conflict.
+    final = torch.where(same[:, None, None], out[:, 1:], out)
+    state.objects.scatter_(1, target, final[..., NEW_OBJECT])
+    state.pots.scatter_(1, pot_col, final[..., NEW_POT])
+    return out, dish_useful
 
 
-def _move(state, actions, tables):
+def _move(state: OvercookedState, actions: torch.Tensor, tables: LayoutTables) -> None:
     old = state.pos
     new = tables.move[old, actions]
     state.ori = tables.turn[state.ori, actions]

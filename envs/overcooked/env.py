@@ -8,7 +8,7 @@ from torchrl.envs import EnvBase
 
 from .dynamics import RewardParams, step
 from .layouts import Layout, get_layout
-from .observations import featurized, global_state, global_state_size, lossless, player_blocks
+from .observations import Featurizer, lossless
 from .shaping import LinearShapingSchedule, as_schedule
 from .state import OvercookedState
 from .tables import FEATURIZED_SIZE, LOSSLESS_CHANNELS, NUM_ACTIONS, LayoutTables
@@ -52,12 +52,13 @@ class OvercookedEnv(EnvBase):
         self.frames = 0
         self.game = OvercookedState.start(self.tables, num_envs)
         self._start = OvercookedState.start(self.tables, num_envs)
+        self._featurizer = Featurizer(self.tables, horizon)
 
         obs_shape = ((2, FEATURIZED_SIZE) if observation == "featurized"
                      else (2, LOSSLESS_CHANNELS, self.layout.height, self.layout.width))
         self.full_observation_spec_unbatched = Composite(
             agents=Composite(observation=Unbounded(shape=obs_shape), shape=(2,)),
-            state=Unbounded(shape=(global_state_size(self.tables),)))
+            state=Unbounded(shape=(self._featurizer.state_size,)))
         self.full_action_spec_unbatched = Composite(
             agents=Composite(action=Categorical(n=NUM_ACTIONS, shape=(2,), dtype=torch.int64), shape=(2,)))
         self.full_reward_spec_unbatched = Composite(
@@ -87,10 +88,11 @@ class OvercookedEnv(EnvBase):
 
     # EnvBase -----------------------------------------------------------------------------------------------------
     def _observe(self) -> dict:
-        blocks = player_blocks(self.game, self.tables)
-        obs = (featurized(self.game, self.tables, blocks) if self.observation_type == "featurized"
-               else lossless(self.game, self.tables, self.horizon))
-        return {"observation": obs, "state": global_state(self.game, self.tables, self.horizon, blocks)}
+        featurized = self.observation_type == "featurized"
+        obs, state = self._featurizer(self.game, with_observation=featurized)
+        if not featurized:
+            obs = lossless(self.game, self.tables, self.horizon)
+        return {"observation": obs, "state": state}
 
     def _output(self, obs: dict, reward, sparse, shaped, done) -> TensorDict:
         E = self.batch_size[0]

@@ -3,25 +3,32 @@
 featurized: [E, 2, 96] float32, ``featurize_state`` of the reference.
 lossless: [E, 2, 26, H, W] float32; entry [e, k, c, y, x] equals the reference's ``lossless_state_encoding`` array
 of player k at [x, y, c] (the reference is x-major (W, H, C); here channels come first, as torch's convolutions expect).
+global state: [E, S] with S = 92 + 4 + 3 * counters + 1: both players' 46-entry blocks, both positions (x, y),
+one-hot counter contents (onion, dish, soup per counter cell, row-major) and the elapsed fraction of the horizon.
 """
 from __future__ import annotations
 
 import torch
 
 from .state import OvercookedState
-from .tables import DISH, FEATURE_BLOCK, LOSSLESS_CHANNELS, NUM_POT_CODES, ONION, SOUP, SOUP_ONIONS, LayoutTables, pot_code
+from .tables import DISH, FEATURE_BLOCK, LOSSLESS_CHANNELS, ONION, SOUP, SOUP_ONIONS, LayoutTables
 
 URGENCY_STEPS = 40
 _OTHER = torch.tensor([1, 0])
+_POT_CHANNELS = torch.tensor([16, 18, 20, 21])
+_OBJECT_ONE_HOT = torch.tensor([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=torch.float32)  # onion, dish, soup
+
+
+def global_state_size(tables: LayoutTables) -> int:
+    return 2 * FEATURE_BLOCK + 4 + 3 * len(tables.layout.counter_cells) + 1
 
 
 def player_blocks(state: OvercookedState, tables: LayoutTables) -> torch.Tensor:
     """The 46-entry block of each player [E, 2, 46]."""
     E = state.pos.shape[0]
     node = state.pos * 4 + state.ori
-    block = tables.block[node * 4 + state.held]  # static part, held object included
-    pots = tables.pot_features[pot_code(state.pot_onions, state.pot_tick)]  # [E, P, 7]
-    pots = torch.cat([pots, tables.pot_features[NUM_POT_CODES].expand(E, 1, 7)], 1)  # + the "no pot" row
+    block = tables.block[node * 4 + state.held]  # everything but the pots' contents, held object included
+    pots = tables.pot_features[state.pots]  # [E, P + 1, 7]; the scratch column reads "no pot" (zeros)
     slots = tables.pot_slot[node].reshape(E, 4, 1).expand(E, 4, 7)
     per_slot = pots.gather(1, slots).reshape(E, 2, 2, 7)
     block[:, :, 23:30] = per_slot[:, :, 0]
@@ -29,18 +36,41 @@ def player_blocks(state: OvercookedState, tables: LayoutTables) -> torch.Tensor:
     return block
 
 
-def featurized(state: OvercookedState, tables: LayoutTables, blocks: torch.Tensor | None = None) -> torch.Tensor:
+class Featurizer:
+    """Builds the featurized observations and the global state of a batch together, from one flat source row per
+    game [E, S + 4]: the global state, then (other - own) position for player 0 and for player 1."""
+
+    def __init__(self, tables: LayoutTables, horizon: int):
+        self.tables, self.horizon = tables, horizon
+        self.state_size = global_state_size(tables)
+        S, B = self.state_size, FEATURE_BLOCK
+        block0, block1 = list(range(B)), list(range(B, 2 * B))
+        xy0, xy1 = [2 * B, 2 * B + 1], [2 * B + 2, 2 * B + 3]
+        rel0, rel1 = [S, S + 1], [S + 2, S + 3]
+        order = [block0 + block1 + rel0 + xy0, block1 + block0 + rel1 + xy1]
+        self.order = torch.tensor(order, device=tables.device).flatten()
+        self.one_hot = _OBJECT_ONE_HOT.to(tables.device)
+
+    def __call__(self, state: OvercookedState, with_observation: bool = True):
+        """(featurized [E, 2, 96] or None, global state [E, S])."""
+        E = state.pos.shape[0]
+        blocks = player_blocks(state, self.tables)
+        xy = self.tables.cell_xy[state.pos]  # [E, 2, 2]
+        rel = xy.flip(1) - xy
+        contents = self.one_hot[state.objects[:, self.tables.counter_cells]].reshape(E, -1)
+        elapsed = state.timestep.float()[:, None] / self.horizon
+        source = torch.cat([blocks.reshape(E, -1), xy.reshape(E, 4), contents, elapsed, rel.reshape(E, 4)], 1)
+        obs = source.index_select(1, self.order).view(E, 2, -1) if with_observation else None
+        return obs, source[:, :self.state_size]
+
+
+def featurized(state: OvercookedState, tables: LayoutTables, horizon: int = 400) -> torch.Tensor:
     """[E, 2, 96]: own block, the other's block, (other - own) position, own position."""
-    if blocks is None:
-        blocks = player_blocks(state, tables)
-    E = blocks.shape[0]
-    xy = tables.cell_xy[state.pos]  # [E, 2, 2]
-    out = torch.empty(E, 2, 96, device=blocks.device)
-    out[:, :, :FEATURE_BLOCK] = blocks
-    out[:, :, FEATURE_BLOCK:2 * FEATURE_BLOCK] = blocks.flip(1)
-    out[:, :, 92:94] = xy.flip(1) - xy
-    out[:, :, 94:96] = xy
-    return out
+    return Featurizer(tables, horizon)(state)[0]
+
+
+def global_state(state: OvercookedState, tables: LayoutTables, horizon: int = 400) -> torch.Tensor:
+    return Featurizer(tables, horizon)(state, with_observation=False)[1]
 
 
 def lossless(state: OvercookedState, tables: LayoutTables, horizon: int) -> torch.Tensor:
@@ -56,30 +86,13 @@ def lossless(state: OvercookedState, tables: LayoutTables, horizon: int) -> torc
     shared[:, 21] = soup
     shared[:, 22] = (objects == DISH).float()
     shared[:, 23] = (objects == ONION).float()
-    pots = tables.pot_lossless[pot_code(state.pot_onions, state.pot_tick)]  # [E, P, 4] -> channels 16, 18, 20, 21
-    for k, ch in enumerate((16, 18, 20, 21)):
-        shared[:, ch, tables.pot_cells] = pots[:, :, k]
+    pots = tables.pot_lossless[state.pots[:, :tables.num_pots]]  # [E, P, 4] -> channels 16, 18, 20, 21
+    shared[:, _POT_CHANNELS.to(dev)[:, None], tables.pot_cells] = pots.transpose(1, 2)
     shared[:, 25] = (horizon - state.timestep < URGENCY_STEPS).float()[:, None]
     out = shared[:, None].repeat(1, 2, 1, 1)
-    own, other = state.pos, state.pos[:, _OTHER.to(dev)]
-    own_ori, other_ori = state.ori, state.ori[:, _OTHER.to(dev)]
-    index = torch.stack([own, N + other, (2 + own_ori) * N + own, (6 + other_ori) * N + other], -1)  # [E, 2, 4]
+    other = _OTHER.to(dev)
+    own, others = state.pos, state.pos[:, other]
+    own_ori, other_ori = state.ori, state.ori[:, other]
+    index = torch.stack([own, N + others, (2 + own_ori) * N + own, (6 + other_ori) * N + others], -1)  # [E, 2, 4]
     out.view(E, 2, -1).scatter_(2, index, 1.0)
     return out.view(E, 2, LOSSLESS_CHANNELS, tables.layout.height, tables.layout.width)
-
-
-def global_state(state: OvercookedState, tables: LayoutTables, horizon: int,
-                 blocks: torch.Tensor | None = None) -> torch.Tensor:
-    """[E, 92 + 4 + 3 * counters + 1]: both players' blocks, both positions, one-hot counter contents
-    (onion, dish, soup per counter cell) and the fraction of the horizon elapsed, for a centralised critic."""
-    if blocks is None:
-        blocks = player_blocks(state, tables)
-    E = blocks.shape[0]
-    counters = state.objects[:, tables.counter_mask]
-    contents = torch.stack([counters == ONION, counters == DISH, counters == SOUP], -1).float().reshape(E, -1)
-    return torch.cat([blocks.reshape(E, -1), tables.cell_xy[state.pos].reshape(E, 4), contents,
-                      (state.timestep.float() / horizon)[:, None]], 1)
-
-
-def global_state_size(tables: LayoutTables) -> int:
-    return 2 * FEATURE_BLOCK + 4 + 3 * int(tables.counter_mask.sum()) + 1

@@ -5,7 +5,7 @@ from dataclasses import dataclass, fields
 
 import torch
 
-from .tables import LayoutTables
+from .tables import NO_POT, LayoutTables, pot_code
 
 
 @dataclass
@@ -13,16 +13,16 @@ class OvercookedState:
     """Batched game state; every field has the env batch as its first dimension.
 
     pos [E, 2] cell index of each player; ori [E, 2] orientation 0 N, 1 S, 2 E, 3 W; held [E, 2] object code;
-    objects [E, N] object code lying on each cell (only counter cells hold objects); pot_onions [E, P];
-    pot_tick [E, P] -1 idle, else 0..20 (20 = ready); timestep [E].
+    objects [E, N] object code lying on each cell (only counter cells hold objects); pots [E, P + 1] pot codes
+    (tables.pot_code of onions and tick, in row-major pot order), the last column a scratch slot that always reads
+    NO_POT, written by interacts that face no pot; timestep [E].
     """
 
     pos: torch.Tensor
     ori: torch.Tensor
     held: torch.Tensor
     objects: torch.Tensor
-    pot_onions: torch.Tensor
-    pot_tick: torch.Tensor
+    pots: torch.Tensor
     timestep: torch.Tensor
 
     @classmethod
@@ -32,8 +32,7 @@ class OvercookedState:
         long = dict(dtype=torch.long, device=dev)
         return cls(pos=tables.start_cells.expand(num_envs, 2).clone(), ori=torch.zeros(num_envs, 2, **long),
                    held=torch.zeros(num_envs, 2, **long), objects=torch.zeros(num_envs, tables.num_cells, **long),
-                   pot_onions=torch.zeros(num_envs, tables.num_pots, **long),
-                   pot_tick=torch.full((num_envs, tables.num_pots), -1, **long),
+                   pots=torch.tensor([pot_code(0, -1)] * tables.num_pots + [NO_POT], **long).expand(num_envs, -1).clone(),
                    timestep=torch.zeros(num_envs, **long))
 
     def assign(self, mask: torch.Tensor, other: "OvercookedState") -> None:

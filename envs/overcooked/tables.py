@@ -26,11 +26,16 @@ FEATURE_BLOCK = 46
 FEATURIZED_SIZE = 96
 LOSSLESS_CHANNELS = 26
 NUM_POT_CODES = 22 * 4  # (tick + 1) in 0..21 times onions in 0..3
+NO_POT = NUM_POT_CODES  # the code of the scratch pot column that stands for "no pot here"
 
 
 def pot_code(onions, tick):
-    """One integer per pot state; works on ints and tensors alike."""
+    """One integer per pot state (tick -1 idle, 0..20, 20 = ready); works on ints and tensors alike."""
     return (tick + 1) * 4 + onions
+
+
+def pot_onions_tick(code: int) -> tuple[int, int]:
+    return code % 4, code // 4 - 1
 
 
 def _pot_status(onions: int, tick: int) -> dict:
@@ -42,6 +47,46 @@ def _pot_status(onions: int, tick: int) -> dict:
     return dict(has_soup=has_soup, ready=ready, cooking=cooking, idle=idle,
                 full=cooking or ready or (idle and onions >= SOUP_ONIONS),
                 remaining=COOK_TIME - tick if (cooking or ready) else 0)
+
+
+# Columns of the interaction table.
+NEW_HELD, NEW_OBJECT, NEW_POT, DELIVERED, PLACED_ONION, TOOK_SOUP, TOOK_DISH = range(7)
+
+
+def interact_outcome(terrain: int, held: int, obj: int, pot: int) -> tuple[int, ...]:
+    """One player's INTERACT (spec §3.1) on the faced cell: its terrain, the object lying there and the pot code
+    there (NO_POT if none). Returns the table columns above."""
+    new_held, new_obj, new_pot, delivered, placed, took_soup, took_dish = held, obj, pot, 0, 0, 0, 0
+    if terrain == COUNTER:
+        if held != NOTHING and obj == NOTHING:  # place anything, soups included
+            new_held, new_obj = NOTHING, held
+        elif held == NOTHING and obj != NOTHING:
+            new_held, new_obj = obj, NOTHING
+    elif terrain == ONION_DISPENSER and held == NOTHING:
+        new_held = ONION
+    elif terrain == DISH_DISPENSER and held == NOTHING:
+        new_held, took_dish = DISH, 1
+    elif terrain == POT and pot != NO_POT:
+        onions, tick = pot_onions_tick(pot)
+        if held == DISH and tick >= COOK_TIME:
+            new_held, new_pot, took_soup = SOUP, pot_code(0, -1), 1
+        elif held == ONION and tick < 0 and onions < SOUP_ONIONS:
+            new_held, new_pot, placed = NOTHING, pot_code(onions + 1, -1), 1
+    elif terrain == SERVING and held == SOUP:
+        new_held, delivered = NOTHING, 1
+    return new_held, new_obj, new_pot, delivered, placed, took_soup, took_dish
+
+
+def cook(pot: int) -> int:
+    """Environment effect on one pot (old dynamics): 3 idle onions start cooking, then a cooking pot ticks."""
+    if pot == NO_POT:
+        return pot
+    onions, tick = pot_onions_tick(pot)
+    if onions >= SOUP_ONIONS and tick < 0:
+        tick = 0
+    if 0 <= tick < COOK_TIME:
+        tick += 1
+    return pot_code(onions, tick)
 
 
 class LayoutTables:
@@ -150,8 +195,9 @@ class LayoutTables:
                     block[c, o, held] = r
 
         # Pot entries +1..+7 of a pot block, and the pot's lossless channels 16, 18, 20, 21, per pot code.
-        pot_features = torch.zeros(NUM_POT_CODES + 1, 7)  # the extra last row stands for "no such pot"
-        pot_lossless = torch.zeros(NUM_POT_CODES, 4)
+        pot_features = torch.zeros(NUM_POT_CODES + 1, 7)  # the row NO_POT stays zero
+        pot_lossless = torch.zeros(NUM_POT_CODES + 1, 4)
+        useful_pot = torch.zeros(NUM_POT_CODES + 1, dtype=torch.long)
         for tick in range(-1, COOK_TIME + 1):
             for n in range(4):
                 s = _pot_status(n, tick)
@@ -160,6 +206,11 @@ class LayoutTables:
                                                 s["remaining"]], dtype=torch.float32)
                 pot_lossless[k] = torch.tensor([n if s["idle"] else 0, n if not s["idle"] and s["has_soup"] else 0,
                                                 s["remaining"], s["ready"]], dtype=torch.float32)
+                # Counted by the dish-pickup condition: ready, cooking, or idle with 1..2 onions.
+                useful_pot[k] = s["ready"] or s["cooking"] or (s["idle"] and 0 < n < SOUP_ONIONS)
+        codes = range(NUM_POT_CODES + 1)
+        interaction = torch.tensor([interact_outcome(t, h, o, p) for t in range(6) for h in range(4)
+                                    for o in range(4) for p in codes], dtype=torch.long)
 
         static_layers = torch.zeros(6, N)  # lossless channels 10..15: pot, counter, onion, tomato, dish, serving
         for ch, code in ((0, POT), (1, COUNTER), (2, ONION_DISPENSER), (4, DISH_DISPENSER), (5, SERVING)):
@@ -170,17 +221,21 @@ class LayoutTables:
         self.terrain = torch.tensor(terrain, dtype=torch.long, device=dev)
         self.move = torch.tensor(move, dtype=torch.long, device=dev)  # [N, 6] destination if the cell is free
         self.turn = torch.tensor(turn, dtype=torch.long, device=dev)  # [4, 6] orientation after an action
-        self.front = torch.tensor(front, dtype=torch.long, device=dev)  # [N, 4] the faced cell
-        pot_of_cell = [-1] * N
+        self.front = torch.tensor(front, dtype=torch.long, device=dev).flatten()  # [N * 4] faced cell per node
+        pot_of_cell = [self.num_pots] * N  # the scratch pot column where there is no pot
         for i, c in enumerate(self.pot_cells_list):
             pot_of_cell[c] = i
         self.pot_of_cell = torch.tensor(pot_of_cell, dtype=torch.long, device=dev)
         self.pot_cells = torch.tensor(self.pot_cells_list, dtype=torch.long, device=dev)
-        self.counter_mask = torch.tensor([t == COUNTER for t in terrain], device=dev)
+        self.counter_cells = torch.tensor(layout.counter_cells, dtype=torch.long, device=dev)
         self.block = block.reshape(N * 16, FEATURE_BLOCK).to(dev)  # index (cell * 4 + ori) * 4 + held
         self.pot_slot = pot_slot.reshape(N * 4, 2).to(dev)  # index cell * 4 + ori
         self.pot_features = pot_features.to(dev)
         self.pot_lossless = pot_lossless.to(dev)
+        self.useful_pot = useful_pot.to(dev)
+        self.cook = torch.tensor([cook(p) for p in codes], dtype=torch.long, device=dev)
+        # index ((terrain * 4 + held) * 4 + object) * (NUM_POT_CODES + 1) + pot
+        self.interaction = interaction.to(dev)
         self.static_layers = static_layers.to(dev)
         self.cell_xy = torch.tensor([layout.xy(c) for c in range(N)], dtype=torch.float32, device=dev)
         self.start_cells = torch.tensor(layout.start_cells, dtype=torch.long, device=dev)
