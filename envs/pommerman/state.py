@@ -189,3 +189,17 @@ def to_records(state: TensorDict) -> list[dict]:
             "step_count": int(s["step_count"][e]),
         })
     return out
+
+
+def initial_state(board: torch.Tensor, items: torch.Tensor, bomb_slots: int = DEFAULT_BOMB_SLOTS) -> TensorDict:
+    """Fresh games on generated boards (board [N,64] with the agents drawn, hidden items [N,64]): spec §1 starts."""
+    N = board.shape[0]
+    state = empty_state(N, bomb_slots, device=board.device)
+    state["board"] = board
+    state["items"] = items
+    state["agent_pos"] = torch.tensor([r * C.BOARD_SIZE + c for r, c in C.START_POSITIONS],
+                                      device=board.device).expand(N, 2).clone()
+    state["alive"].fill_(True)
+    state["ammo"].fill_(C.START_AMMO)
+    state["blast"].fill_(C.START_BLAST)
+    return state

@@ -1,0 +1,84 @@
+"""Batched OneVsOne board generation with the reference's distribution (spec §2), drawn from a torch.Generator.
+
+Picking a candidate cell uniformly and mirroring it is picking one of the 24 mirror pairs uniformly, so 8 rigid and
+then 8 wood pairs are the first 16 entries of a random permutation of the pairs. Placing items by drawing random
+cells until 10 fresh wood cells are hit is choosing 10 of the 16 wood cells uniformly.
+"""
+from __future__ import annotations
+
+import torch
+
+from . import constants as C
+
+BREATHING_ROOM = ((1, 2), (2, 1), (1, 3), (3, 1), (6, 5), (5, 6), (6, 4), (4, 6))
+NUM_RIGID_PAIRS = NUM_WOOD_PAIRS = 8
+NUM_ITEMS = 10
+MAX_UNREACHABLE_PASSAGES = 4
+_N = C.BOARD_SIZE
+
+
+def _pairs() -> torch.Tensor:
+    """[24, 2]: each candidate pair as (cell above the diagonal, its mirror below)."""
+    out = [(r * _N + c, c * _N + r) for r in range(_N) for c in range(r + 1, _N) if (r, c) not in BREATHING_ROOM]
+    return torch.tensor(out, dtype=torch.long)
+
+
+PAIRS = _pairs()
+
+
+def neighbours(mask: torch.Tensor) -> torch.Tensor:
+    """[..., 8, 8] bool -> cells 4-adjacent to a True cell."""
+    out = torch.zeros_like(mask)
+    out[..., 1:, :] |= mask[..., :-1, :]
+    out[..., :-1, :] |= mask[..., 1:, :]
+    out[..., :, 1:] |= mask[..., :, :-1]
+    out[..., :, :-1] |= mask[..., :, 1:]
+    return out
+
+
+def reachable_from(start: torch.Tensor, open_cells: torch.Tensor) -> torch.Tensor:
+    """Flood fill: [E,8,8] start cells grown through open cells until nothing changes."""
+    seen = start & open_cells
+    while True:
+        grown = seen | (neighbours(seen) & open_cells)
+        if torch.equal(grown, seen):
+            return seen
+        seen = grown
+
+
+def unreachable_passages(board: torch.Tensor) -> torch.Tensor:
+    """[E,64] boards -> [E] count of Passage cells that agent 1's cell (6,6) cannot reach; wood passes, rigid blocks."""
+    grid = board.view(-1, _N, _N)
+    start = torch.zeros_like(grid, dtype=torch.bool)
+    start[:, 6, 6] = True
+    seen = reachable_from(start, grid != C.RIGID)
+    return ((grid == C.PASSAGE) & ~seen).flatten(1).sum(1)
+
+
+def _draw(num: int, generator: torch.Generator, device) -> torch.Tensor:
+    perm = torch.rand(num, len(PAIRS), generator=generator, device=device).argsort(1)
+    pairs = PAIRS.to(device)[perm]  # [num, 24, 2]
+    board = torch.zeros(num, C.NUM_CELLS, dtype=torch.long, device=device)
+    rigid = pairs[:, :NUM_RIGID_PAIRS].flatten(1)
+    wood = pairs[:, NUM_RIGID_PAIRS:NUM_RIGID_PAIRS + NUM_WOOD_PAIRS].flatten(1)
+    board.scatter_(1, rigid, C.RIGID)
+    board.scatter_(1, wood, C.WOOD)
+    return board
+
+
+def generate_boards(num: int, generator: torch.Generator, device="cpu") -> tuple[torch.Tensor, torch.Tensor]:
+    """``num`` accepted boards: (board [num,64] with the agents drawn, hidden items [num,64])."""
+    board = torch.empty(num, C.NUM_CELLS, dtype=torch.long, device=device)
+    todo = torch.arange(num, device=device)
+    while len(todo):
+        fresh = _draw(len(todo), generator, device)
+        ok = unreachable_passages(fresh) <= MAX_UNREACHABLE_PASSAGES
+        board[todo[ok]] = fresh[ok]
+        todo = todo[~ok]
+    wood_cells = (board == C.WOOD).nonzero(as_tuple=True)[1].view(num, 2 * NUM_WOOD_PAIRS)
+    pick = torch.rand(num, 2 * NUM_WOOD_PAIRS, generator=generator, device=device).argsort(1)[:, :NUM_ITEMS]
+    kinds = torch.randint(C.EXTRA_BOMB, C.KICK + 1, (num, NUM_ITEMS), generator=generator, device=device)
+    items = torch.zeros_like(board).scatter_(1, wood_cells.gather(1, pick), kinds)
+    for i, (r, c) in enumerate(C.START_POSITIONS):
+        board[:, r * _N + c] = C.AGENT0 + i
+    return board, items
