@@ -1,0 +1,205 @@
+"""OvercookedEnv as a TorchRL environment: specs, resets, batching, rewards, collectors, bad input."""
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs.utils import check_env_specs
+
+from envs.overcooked import PAPER_LAYOUTS, LinearShapingSchedule, OvercookedEnv
+from envs.overcooked.conformance import read_episodes
+
+CONFORMANCE = Path(__file__).resolve().parents[1] / ".." / "shared" / "conformance" / "overcooked"
+
+
+def recorded(layout):
+    """The four recorded episodes of a layout (random 0, 1, greedy 0, 1)."""
+    return [ep for kind in ("random", "greedy") for ep in read_episodes(CONFORMANCE / kind / f"{layout}.jsonl.gz")]
+
+
+@pytest.mark.parametrize("observation", ["featurized", "lossless"])
+@pytest.mark.parametrize("layout", ["cramped_room", "counter_circuit"])
+def test_check_env_specs(layout, observation):
+    env = OvercookedEnv(layout, num_envs=3, observation=observation)
+    check_env_specs(env, break_when_any_done="both")
+    obs = env.reset()["agents", "observation"]
+    H, W = len(PAPER_LAYOUTS[layout]), len(PAPER_LAYOUTS[layout][0])
+    assert obs.shape == ((3, 2, 96) if observation == "featurized" else (3, 2, 26, H, W))
+    assert obs.dtype == torch.float32
+    assert env.full_action_spec["agents", "action"].shape == (3, 2)
+    assert env.full_done_spec["done"].shape == (3, 1)
+
+
+@pytest.mark.parametrize("layout", ["cramped_room", "forced_coordination"])
+def test_batched_games_equal_single_games(layout):
+    """The recorded games placed at different batch positions (with random games around them) give exactly what
+    each gives alone: observations, state, all three rewards and done."""
+    episodes = recorded(layout)
+    positions = [4, 1, 6, 2]
+    E, T = 7, len(episodes[0].steps)
+    gen = torch.Generator().manual_seed(0)
+    actions = torch.randint(0, 6, (T, E, 2), generator=gen)
+    for ep, p in zip(episodes, positions):
+        actions[:, p] = torch.tensor([s["action"] for s in ep.steps])
+    batch = OvercookedEnv(layout, num_envs=E, shaping=0.5)
+    singles = [OvercookedEnv(layout, num_envs=1, shaping=0.5) for _ in episodes]
+    td_b = batch.reset()
+    td_s = [env.reset() for env in singles]
+    keys = [("agents", "observation"), "state", ("agents", "reward"), ("agents", "sparse_reward"),
+            ("agents", "shaped_reward"), "done"]
+    sparse_returns = torch.zeros(len(episodes))
+    for t in range(T):
+        td_b["agents", "action"] = actions[t]
+        td_b = batch.step(td_b)
+        for k, (env, p) in enumerate(zip(singles, positions)):
+            td_s[k]["agents", "action"] = actions[t, p:p + 1]
+            td_s[k] = env.step(td_s[k])
+            for key in keys:
+                assert torch.equal(td_b["next", key][p], td_s[k]["next", key][0]), (t, k, key)
+            sparse_returns[k] += td_s[k]["next", "agents", "sparse_reward"].sum()
+        td_b, td_s = td_b["next"].clone(), [td["next"].clone() for td in td_s]
+        assert bool(td_b["done"].all()) == (t == T - 1)
+    assert sparse_returns.tolist() == [float(ep.final["return_sparse"]) for ep in episodes]
+
+
+def test_training_reward_mixes_sparse_and_annealed_shaped():
+    ep = recorded("cramped_room")[2]  # greedy: deliveries and shaped rewards
+    env = OvercookedEnv("cramped_room", num_envs=1, shaping=LinearShapingSchedule(1.0, 0.0, horizon_frames=200))
+    td = env.reset()
+    for t, s in enumerate(ep.steps):
+        lam = env.shaping_coefficient
+        assert lam == pytest.approx(max(0.0, 1 - t / 200))
+        td["agents", "action"] = torch.tensor([s["action"]])
+        nxt = env.step(td)["next"]
+        expected = s["sparse"] + lam * sum(s["shaped_by_agent"])
+        assert nxt["agents", "reward"].flatten().tolist() == pytest.approx([expected, expected])
+        assert nxt["agents", "sparse_reward"].flatten().tolist() == s["sparse_by_agent"]
+        assert nxt["agents", "shaped_reward"].flatten().tolist() == s["shaped_by_agent"]
+        td = nxt
+    assert env.frames == 400 and env.shaping_coefficient == 0.0
+    env.set_shaping_coefficient(0.25)
+    assert env.shaping_coefficient == 0.25
+    env.set_shaping_schedule(LinearShapingSchedule(1.0, 0.0, 1000), frames=500)
+    assert env.shaping_coefficient == 0.5
+
+
+def test_partial_reset_touches_only_the_masked_games():
+    env = OvercookedEnv("coordination_ring", num_envs=4)
+    td = env.reset()
+    gen = torch.Generator().manual_seed(1)
+    for _ in range(30):
+        td["agents", "action"] = torch.randint(0, 6, (4, 2), generator=gen)
+        td = env.step(td)["next"]
+    before = td.clone()
+    fresh = OvercookedEnv("coordination_ring", num_envs=4).reset()
+    td.set("_reset", torch.tensor([[False], [True], [False], [True]]))
+    after = env.reset(td)
+    for k in range(4):
+        ref = fresh if k in (1, 3) else before
+        assert torch.equal(after["agents", "observation"][k], ref["agents", "observation"][k])
+        assert torch.equal(after["state"][k], ref["state"][k])
+    assert env.game.timestep.tolist() == [30, 0, 30, 0]
+
+
+def test_done_exactly_at_the_horizon_then_auto_reset():
+    env = OvercookedEnv("cramped_room", num_envs=2, horizon=5)
+    roll = env.rollout(12, break_when_any_done=False)
+    assert roll["next", "done"][:, :, 0].tolist() == [[t % 5 == 4 for t in range(12)]] * 2
+    assert not roll["next", "terminated"].any()
+    assert torch.equal(roll["next", "truncated"], roll["next", "done"])
+
+
+def test_collector_with_a_random_policy_runs_10k_frames_into_a_replay_buffer():
+    env = OvercookedEnv("asymmetric_advantages", num_envs=16)
+    collector = Collector(env, None, frames_per_batch=2000, total_frames=10_000, auto_register_policy_transforms=False)
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(10_000), batch_size=256)
+    frames, dones = 0, 0
+    for batch in collector:
+        assert batch.batch_size == (16, 125)
+        frames += batch.numel()
+        dones += int(batch["next", "done"].sum())
+        rb.extend(batch.reshape(-1))
+    collector.shutdown()
+    assert frames == 10_000
+    assert dones == 16  # 625 steps per game: one episode end each, at step 400
+    sample = rb.sample()
+    assert sample["agents", "observation"].shape == (256, 2, 96)
+    assert sample["next", "agents", "reward"].shape == (256, 2, 1)
+
+
+def test_deterministic_given_the_actions():
+    gen = torch.Generator().manual_seed(3)
+    actions = torch.randint(0, 6, (50, 8, 2), generator=gen)
+    outs = []
+    for seed in (0, 1):
+        env = OvercookedEnv("counter_circuit", num_envs=8, seed=seed)
+        td, obs = env.reset(), []
+        for a in actions:
+            td["agents", "action"] = a
+            td = env.step(td)["next"]
+            obs.append(td["agents", "observation"])
+        outs.append(torch.stack(obs))
+    assert torch.equal(outs[0], outs[1])
+
+
+# Bad input -------------------------------------------------------------------------------------------------------
+
+def test_unknown_layout_lists_the_known_ones():
+    with pytest.raises(ValueError, match="unknown Overcooked layout 'cramped_rooom'.*coordination_ring"):
+        OvercookedEnv("cramped_rooom")
+
+
+@pytest.mark.parametrize("rows, message", [
+    (["XXPXX", "O  2O", "X1  X", "XDXS"], "same length"),
+    (["XXPXX", "O  2O", "X   X", "XDXSX"], "exactly one start cell '1'"),
+    (["XXPXX", "O 22O", "X1  X", "XDXSX"], "exactly one start cell '2'"),
+    (["XXPXX", "O  2 ", "X1  X", "XDXSX"], "border must be closed.*x=4, y=1"),
+    (["XXXXX", "O  2O", "X1  X", "XDXSX"], "a pot"),
+    (["XXPXX", "X  2X", "X1  X", "XDXSX"], "an onion dispenser"),
+    (["XXPXX", "O  2O", "X1  X", "XXXSX"], "a dish dispenser"),
+    (["XXPXX", "O  2O", "X1  X", "XDXXX"], "a serving window"),
+    (["XXPXX", "O  2Q", "X1  X", "XDXSX"], r"unknown characters \['Q'\]"),
+    (["XXPXX", "O  2T", "X1  X", "XDXSX"], "tomato"),
+    (["XXPXX"], "at least 3 row strings"),
+])
+def test_malformed_rows_are_rejected(rows, message):
+    with pytest.raises(ValueError, match=message):
+        OvercookedEnv(rows)
+
+
+def test_a_custom_layout_runs():
+    env = OvercookedEnv(["XXPXX", "O1 2O", "X   X", "XDXSX"], num_envs=2)
+    check_env_specs(env)
+
+
+@pytest.mark.parametrize("action, error, message", [
+    (torch.zeros(3, 2, dtype=torch.long), ValueError, r"shape \(2, 2\).*got \(3, 2\)"),
+    (torch.zeros(2, dtype=torch.long), ValueError, r"shape \(2, 2\)"),
+    (torch.zeros(2, 2, dtype=torch.float32), TypeError, "int64.*float32"),
+    (torch.tensor([[0, 6], [1, 2]]), ValueError, r"0\.\.5, got \[6\]"),
+    (torch.tensor([[0, -1], [1, 2]]), ValueError, r"0\.\.5, got \[-1\]"),
+])
+def test_bad_actions_raise(action, error, message):
+    env = OvercookedEnv("cramped_room", num_envs=2)
+    td = env.reset()
+    bad = TensorDict({"agents": TensorDict({"action": action}, [])}, [])
+    with pytest.raises(error, match=message):
+        env._step(bad)
+    if action.shape == (2, 2):
+        td["agents", "action"] = action
+        with pytest.raises(error, match=message):
+            env.step(td)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(num_envs=0), "num_envs must be a positive int"),
+    (dict(horizon=0), "horizon must be a positive int"),
+    (dict(observation="pixels"), "observation must be one of"),
+    (dict(shaping="linear"), "shaping must be a number or a schedule"),
+    (dict(shaping=float("nan")), "finite"),
+])
+def test_bad_constructor_arguments(kwargs, message):
+    with pytest.raises((ValueError, TypeError), match=message):
+        OvercookedEnv("cramped_room", **kwargs)
