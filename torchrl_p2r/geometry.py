@@ -11,6 +11,8 @@ Public functions:
     expmap(x, v, c) / logmap(x, y, c)   eq. 4 / eq. 5
     mobius_add(x, y, c)                 eq. 3
     mobius_matvec(m, x, c)              eq. 8
+    expmap0_add(v, b, c)                exp_0(v) ⊕_c b, fused (a Möbius layer's output)
+    logmap0_expmap0_add(v, b, c)        log_0(exp_0(v) ⊕_c b), fused (a hidden Möbius layer)
     transport0(x, v, c)                 eq. 6: parallel transport of v from T_0 to T_x
     lambda_x(x, c)                      conformal factor 2 / (1 - c‖x‖²)
     dist(x, y, c) / dist0(x, c)         eq. 2 (geodesic distance)
@@ -44,6 +46,8 @@ __all__ = [
     "logmap",
     "mobius_add",
     "mobius_matvec",
+    "expmap0_add",
+    "logmap0_expmap0_add",
     "transport0",
     "lambda_x",
     "dist",
@@ -125,6 +129,52 @@ def mobius_add(x: torch.Tensor, y: torch.Tensor, c=1.0) -> torch.Tensor:
 def mobius_matvec(m: torch.Tensor, x: torch.Tensor, c=1.0) -> torch.Tensor:
     """Eq. 8: ``M ⊗_c x = tanh(‖Mx‖/‖x‖ artanh(√c‖x‖)) Mx / (√c‖Mx‖)`` for ``m`` of shape [out, in]."""
     return project(_gm.mobius_matvec(m, x, k=_k(c, x)), c)
+
+
+def _max_radius_fraction(dtype: torch.dtype) -> float:
+    """geoopt's projection margin: points are kept at √c‖x‖ <= 1 - eps."""
+    return 1 - (4e-3 if dtype == torch.float32 else 1e-5)
+
+
+def _expmap0_add_coefficients(v: torch.Tensor, b: torch.Tensor, c) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per-row (A, B, ‖z‖) with ``z = A v + B b = project(exp_0(v) ⊕_c b)``, from two reductions over v.
+
+    With ``y = exp_0(v) = a v`` (a = tanh(√c‖v‖)/(√c‖v‖), ‖y‖ capped at geoopt's projection radius),
+    eq. 3 gives ``y ⊕ b = ((1 + 2c⟨y,b⟩ + c‖b‖²) y + (1 - c‖y‖²) b) / (1 + 2c⟨y,b⟩ + c²‖y‖²‖b‖²)``;
+    every inner product is a multiple of ‖v‖² or ⟨v,b⟩, so ‖z‖ needs no third pass over v.
+    """
+    c = check_curvature(c)
+    sqrt_c, max_frac = math.sqrt(c), _max_radius_fraction(v.dtype)
+    v_norm = v.norm(dim=-1, keepdim=True)
+    if not torch.isfinite(v_norm).all():  # ‖v‖² overflowed: take the norm after scaling
+        v_norm, _ = _norm_and_direction(v)
+    v_norm = v_norm.clamp_min(1e-15)
+    vb = (v @ b).unsqueeze(-1) if b.dim() == 1 else (v * b).sum(-1, keepdim=True)
+    b2 = (b * b).sum(-1, keepdim=True)
+    y_frac = _gm.tanh(sqrt_c * v_norm).clamp_max(max_frac)  # √c‖y‖
+    a = y_frac / (sqrt_c * v_norm)
+    cyb, cy2 = 2 * c * a * vb, y_frac.square()
+    den = (1 + cyb + cy2 * c * b2).clamp_min(1e-15)
+    coef_v = (1 + cyb + c * b2) * a / den
+    coef_b = (1 - cy2) / den
+    z2 = (coef_v * v_norm).square() + 2 * (coef_v * vb) * coef_b + coef_b.square() * b2  # products ordered to avoid overflow
+    z_frac = (z2.clamp_min(0) * c).sqrt()  # √c‖z‖
+    shrink = torch.where(z_frac > max_frac, max_frac / z_frac.clamp_min(1e-15), torch.ones_like(z_frac))
+    return coef_v * shrink, coef_b * shrink, z_frac * shrink / sqrt_c
+
+
+def expmap0_add(v: torch.Tensor, b: torch.Tensor, c=1.0) -> torch.Tensor:
+    """``exp_0(v) ⊕_c b``, projected into the ball: equal to ``mobius_add(expmap0(v), b)``, in fewer passes."""
+    coef_v, coef_b, _ = _expmap0_add_coefficients(v, b, c)
+    return torch.addcmul(coef_b * b, coef_v, v)
+
+
+def logmap0_expmap0_add(v: torch.Tensor, b: torch.Tensor, c=1.0) -> torch.Tensor:
+    """``log_0(exp_0(v) ⊕_c b)``: equal to ``logmap0(expmap0_add(v, b))``, without a pass to re-measure the norm."""
+    coef_v, coef_b, z_norm = _expmap0_add_coefficients(v, b, c)
+    sqrt_c_z = math.sqrt(check_curvature(c)) * z_norm.clamp_min(1e-15)
+    to_tangent = _gm.artanh(sqrt_c_z) / sqrt_c_z
+    return torch.addcmul((to_tangent * coef_b) * b, to_tangent * coef_v, v)
 
 
 def transport0(x: torch.Tensor, v: torch.Tensor, c=1.0) -> torch.Tensor:

@@ -104,8 +104,6 @@ class P2RTrajectoryNet(nn.Module):
                 f"every trajectory needs at least one valid step; trajectory at batch index {first} "
                 f"is fully masked ({int(empty.sum())} such trajectories)"
             )
-        if not torch.isfinite(trajectory.masked_fill(~mask.unsqueeze(-1), 0)).all():
-            raise ValueError("trajectory has NaN or infinite values in valid (unmasked) steps")
 
     def windows(self, trajectory: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Zero masked steps, pad T to a multiple of W, cut: ([*B, n, W·F], window_valid [*B, n])."""
@@ -124,8 +122,14 @@ class P2RTrajectoryNet(nn.Module):
         self._check(trajectory, trajectory_mask)
         flat, valid = self.windows(trajectory, trajectory_mask)
         # exp_0(s·w) followed by the first Möbius matvec is exp_0(M s w): the MLP takes the tangent vector
-        points = self.mlp.forward_tangent(flat * self.input_scale)
-        return geometry.gyromidpoint(points, valid.to(points.dtype), self.c)
+        points = self.mlp.forward_tangent(flat, scale=self.input_scale)
+        embedding = geometry.gyromidpoint(points, valid.to(points.dtype), self.c)
+        # a NaN or inf in a valid step always reaches the output; checking there is cheaper than the input
+        if not torch.isfinite(embedding).all():
+            bad = ~torch.isfinite(flat).flatten(-2).all(-1)
+            where = [int(i) for i in bad.nonzero()[0]] if bad.any() else "none found (a numerical failure)"
+            raise ValueError(f"trajectory has NaN or infinite values in valid (unmasked) steps, at batch index {where}")
+        return embedding
 
 
 class P2REncoder(TensorDictModule):

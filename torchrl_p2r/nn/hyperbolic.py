@@ -9,9 +9,10 @@ the origin, ``φ^⊗(x) = exp_0(φ(log_0 x))``, between layers (not after the la
 reach every direction of the ball).
 
 Both layers also take their input as a tangent vector at the origin (``forward_tangent(u)`` with
-``u = log_0 x``): since ``M ⊗_c x = exp_0(M log_0 x)`` exactly, a layer then costs one matmul and
-one ``exp_0``, and the exp/log pair between layers cancels. ``forward(x)`` is
-``forward_tangent(log_0 x)``.
+``u = log_0 x``): since ``M ⊗_c x = exp_0(M log_0 x)`` exactly, a layer is one matmul and the fused
+``exp_0(·) ⊕ b`` of geometry.py, and between layers the fused ``log_0(exp_0(·) ⊕ b)``: no exp/log
+round trip. ``forward(x)`` is ``forward_tangent(log_0 x)``. ``forward_tangent(u, scale=s)`` takes
+the tangent vector ``s·u`` (the scale multiplies the weight, which is cheaper than scaling u).
 """
 
 from __future__ import annotations
@@ -54,12 +55,22 @@ class MobiusLinear(nn.Module):
         else:
             self.register_parameter("bias", None)
 
-    def forward_tangent(self, u: torch.Tensor) -> torch.Tensor:
-        """The layer applied to the point ``exp_0(u)``, given its tangent vector ``u`` at 0."""
-        y = geometry.expmap0(u @ self.weight.T, self.c)
-        if self.bias is not None:
-            y = geometry.mobius_add(y, self.bias, self.c)
-        return y
+    def _matmul(self, u: torch.Tensor, scale: torch.Tensor | float | None) -> torch.Tensor:
+        weight = self.weight if scale is None else self.weight * scale
+        return u @ weight.T
+
+    def _bias(self, like: torch.Tensor) -> torch.Tensor:
+        return self.bias if self.bias is not None else like.new_zeros(self.out_features)
+
+    def forward_tangent(self, u: torch.Tensor, scale: torch.Tensor | float | None = None) -> torch.Tensor:
+        """The layer applied to the point ``exp_0(s·u)``, given the tangent vector ``u`` at 0 and ``s = scale``."""
+        v = self._matmul(u, scale)
+        return geometry.expmap0_add(v, self._bias(v), self.c)
+
+    def forward_tangent_to_tangent(self, u: torch.Tensor, scale: torch.Tensor | float | None = None) -> torch.Tensor:
+        """``log_0`` of :meth:`forward_tangent`: the output as a tangent vector at 0."""
+        v = self._matmul(u, scale)
+        return geometry.logmap0_expmap0_add(v, self._bias(v), self.c)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.forward_tangent(geometry.logmap0(x, self.c))
@@ -94,12 +105,12 @@ class HyperbolicMLP(nn.Module):
         self.layers = nn.ModuleList(MobiusLinear(a, b, c=self.c) for a, b in zip(widths[:-1], widths[1:]))
         self.activation = activation_class()
 
-    def forward_tangent(self, u: torch.Tensor) -> torch.Tensor:
-        """The network applied to the point ``exp_0(u)``, given ``u`` in the tangent space at 0."""
+    def forward_tangent(self, u: torch.Tensor, scale: torch.Tensor | float | None = None) -> torch.Tensor:
+        """The network applied to the point ``exp_0(s·u)``, given ``u`` in the tangent space at 0 and ``s = scale``."""
         *hidden, last = self.layers
         for layer in hidden:
-            u = self.activation(geometry.logmap0(layer.forward_tangent(u), self.c))
-        return last.forward_tangent(u)
+            u, scale = self.activation(layer.forward_tangent_to_tangent(u, scale)), None
+        return last.forward_tangent(u, scale)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.forward_tangent(geometry.logmap0(x, self.c))
