@@ -1,7 +1,7 @@
 """A tiny cooperative 2-agent EnvBase with the project's key layout, for testing the training loop.
 
-Each step both agents see the same random target in one-hot; the team scores 1 (sparse) when both
-pick it, and each agent gets 0.1 shaped reward for picking it alone. Episodes last ``horizon`` steps.
+Each step both agents see the same random target in one-hot; the team scores 1 (sparse, credited to agent 0)
+when both pick it, and each agent gets 0.1 shaped reward for picking it alone. Episodes last ``horizon`` steps.
 ``nan_at_step`` poisons the observation at that global step count, to test that NaN stops a run.
 """
 from __future__ import annotations
@@ -30,7 +30,8 @@ class ToyCoopEnv(EnvBase):
         )
         self.full_reward_spec_unbatched = Composite(
             agents=Composite(
-                reward=Unbounded(shape=(2, 1)), sparse_reward=Unbounded(shape=(2, 1)), shape=(2,)
+                reward=Unbounded(shape=(2, 1)), sparse_reward=Unbounded(shape=(2, 1)),
+                shaped_reward=Unbounded(shape=(2, 1)), shape=(2,)
             )
         )
         self.full_done_spec_unbatched = Composite(
@@ -68,7 +69,7 @@ class ToyCoopEnv(EnvBase):
         n = self.batch_size[0]
         action = tensordict.get(("agents", "action"))
         hit = action == self.target[:, None]
-        sparse = hit.all(-1, keepdim=True).float().expand(n, 2)[..., None]
+        sparse = torch.stack([hit.all(-1).float(), torch.zeros(n)], -1)[..., None]  # to agent 0, like a delivery
         shaped = 0.1 * hit.float()[..., None]
         self.t = self.t + 1
         self.steps += 1
@@ -78,7 +79,8 @@ class ToyCoopEnv(EnvBase):
         return TensorDict(
             {
                 "agents": TensorDict(
-                    {"observation": obs, "reward": sparse + self.shaping * shaped, "sparse_reward": sparse}, [n, 2]
+                    {"observation": obs, "reward": sparse + self.shaping * shaped, "sparse_reward": sparse,
+                     "shaped_reward": shaped}, [n, 2]
                 ),
                 "state": obs.flatten(1),
                 "done": truncated.clone(),

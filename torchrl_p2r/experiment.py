@@ -35,6 +35,17 @@ from torchrl_p2r.objectives.mappo import PopulationMAPPOLoss
 from torchrl_p2r.population import Population, random_derangement
 
 CHECKPOINT = "checkpoint.pt"
+# what a PPO minibatch needs once advantages are computed
+PPO_KEYS = (
+    ("agents", "observation"),
+    ("agents", "partner_embedding"),
+    ("agents", "policy_id"),
+    ("agents", "action"),
+    ("agents", "action_log_prob"),
+    ("agents", "state_value"),
+    "advantage",
+    "value_target",
+)
 LOG_NAME = "logs"
 
 
@@ -45,6 +56,7 @@ class EnvInfo:
     observation_dim: int
     num_actions: int
     horizon: int
+    # per-agent parts of the reward; the team's is their sum over agents, shared by both for training
     sparse_reward_key: tuple = ("agents", "sparse_reward")
     shaped_reward_key: tuple | None = ("agents", "shaped_reward")  # None: the env reward is used as is
 
@@ -190,10 +202,11 @@ class Experiment:
             )
         self.schedule = RepresentationSchedule(cfg.p2r.interval_start, cfg.p2r.interval_growth, cfg.p2r.interval_max)
         self.tracker = EpisodeTracker(cfg.num_envs)
+        items = self.frames_per_batch // cfg.population
         self.ppo_buffer = TensorDictReplayBuffer(  # one iteration's frames, one epoch = cfg.ppo.minibatches samples
-            storage=LazyTensorStorage(self.frames_per_batch, device=cfg.device),
+            storage=LazyTensorStorage(items, device=cfg.device),
             sampler=SamplerWithoutReplacement(),
-            batch_size=self.frames_per_batch // cfg.ppo.minibatches,
+            batch_size=items // cfg.ppo.minibatches,
         )
         self.iteration = 0
         self.log_dir = self.run_dir / LOG_NAME
@@ -287,17 +300,16 @@ class Experiment:
         it, info = self.iteration, self.info
         check_finite(batch.get(("agents", "observation")), "the observation", it)
         check_finite(batch.get(("next", "agents", "observation")), "the next observation", it)
-        sparse = batch.get(("next", *info.sparse_reward_key))
+        sparse = batch.get(("next", *info.sparse_reward_key)).sum(-2, keepdim=True)  # the team's, [E, T, 1, 1]
         stats = {}
         if info.shaped_reward_key is not None:
-            shaped = batch.get(("next", *info.shaped_reward_key))
+            shaped = batch.get(("next", *info.shaped_reward_key)).sum(-2, keepdim=True)
             lam = self.shaping_coefficient(frames_done)
-            batch.set(("next", "agents", "reward"), sparse + lam * shaped)
+            batch.set(("next", "agents", "reward"), (sparse + lam * shaped).expand(*batch.shape, 2, 1))
             stats["train/shaping_coefficient"] = lam
-            stats["train/shaped_reward_per_step"] = shaped.sum((-1, -2)).mean().item()
+            stats["train/shaped_return_per_env_step"] = shaped.mean().item()
         done = batch.get(("next", "done")).squeeze(-1)
-        team = sparse[..., 0, 0]  # the team's sparse reward is shared by both agents
-        returns, policies = self.tracker.update(team, done, batch.get(("agents", "policy_id"))[:, 0])
+        returns, policies = self.tracker.update(sparse[..., 0, 0], done, batch.get(("agents", "policy_id"))[:, 0])
         if returns.numel():
             stats["train/sparse_return"] = returns.mean().item()
             stats["train/episodes"] = returns.numel()
@@ -307,17 +319,28 @@ class Experiment:
                 stats[f"policy/sparse_return_{a}"] = r
         return stats
 
+    def _block_major(self, batch: TensorDictBase) -> TensorDictBase:
+        """``[E, T]`` → ``[E * T / A, A]``: item ``i`` holds one env-step of every pairing block.
+
+        Each block has the same policies in every row, so a minibatch of items gives every policy
+        the same number of rows and the population's forward needs no padding.
+        """
+        workers, blocks = max(1, self.cfg.collector.workers), self.cfg.population
+        steps = batch.shape[-1]
+        grouped = batch.reshape(workers, blocks, -1, steps)  # worker, block, env in block, time
+        return grouped.transpose(1, 3).reshape(-1, blocks)
+
     def _ppo(self, batch: TensorDictBase) -> dict:
         cfg, it = self.cfg, self.iteration
         self.loss.compute_advantage(batch)
         rb = self.ppo_buffer
         rb.empty()
-        rb.extend(batch.reshape(-1))
+        rb.extend(self._block_major(batch.select(*PPO_KEYS)))
         sums: dict[str, float] = {}
         steps = 0
         for _ in range(cfg.ppo.epochs):
             for minibatch in rb:
-                loss, losses = self.loss.rl_loss(minibatch)
+                loss, losses = self.loss.rl_loss(minibatch.reshape(-1))
                 check_finite(loss.detach(), "the PPO loss", it)
                 self.rl_optimizer.zero_grad(set_to_none=True)
                 loss.backward()
@@ -449,7 +472,7 @@ class Experiment:
             collector.shutdown()
         finally:
             conditioning.pairing = saved
-        sparse = batch.get(("next", *info.sparse_reward_key))[..., 0, 0]
+        sparse = batch.get(("next", *info.sparse_reward_key)).sum((-1, -2))
         first_episode = batch.get(("collector", "traj_ids")) == batch.get(("collector", "traj_ids"))[:, :1]
         result = {"eval_sparse_return": (sparse * first_episode).sum(-1).mean().item()}
         if self.loss.encoder is not None:
@@ -523,8 +546,11 @@ def validate_config(cfg: DictConfig) -> None:
             f"frames={frames} must be a multiple of num_envs x steps_per_batch = {per_batch}; "
             f"e.g. frames={max(1, round(frames / per_batch)) * per_batch}"
         )
-    if per_batch % cfg.ppo.minibatches:
-        raise ConfigError(f"ppo.minibatches={cfg.ppo.minibatches} must divide num_envs x steps_per_batch = {per_batch}")
+    if (per_batch // population) % cfg.ppo.minibatches:
+        raise ConfigError(
+            f"ppo.minibatches={cfg.ppo.minibatches} must divide num_envs x steps_per_batch / population = "
+            f"{per_batch // population}"
+        )
     if cfg.encoder == "p2r":
         segment = _positive_int(cfg, "p2r.segment_len")
         _positive_int(cfg, "p2r.window")
@@ -555,3 +581,30 @@ def p2r_representation(cfg: DictConfig, feature_dim: int):
         return encoder, loss
 
     return make
+
+
+def overcooked_env(num_envs: int, seed: int, *, layout: str, horizon: int, device: str) -> EnvBase:
+    """Featurized Overcooked; shaping is applied by the loop from the reward parts, so the env's is off."""
+    from envs.overcooked import OvercookedEnv
+
+    return OvercookedEnv(layout, num_envs, device=device, seed=seed, horizon=horizon, observation="featurized", shaping=0.0)
+
+
+def env_setup(cfg: DictConfig) -> tuple[Callable[..., EnvBase], EnvInfo]:
+    """The env factory (picklable, for collector workers) and what the loop needs to know about it."""
+    from functools import partial
+
+    if cfg.env == "overcooked":
+        from envs.overcooked.tables import FEATURIZED_SIZE, NUM_ACTIONS
+
+        horizon = 400
+        make = partial(overcooked_env, layout=cfg.layout, horizon=horizon, device=cfg.device)
+        return make, EnvInfo(FEATURIZED_SIZE, NUM_ACTIONS, horizon)
+    raise ConfigError(f"env={cfg.env!r} is not available yet; choose one of overcooked")
+
+
+def build_experiment(cfg: DictConfig, run_dir: Path) -> Experiment:
+    validate_config(cfg)
+    make_env, info = env_setup(cfg)
+    representation = p2r_representation(cfg, info.observation_dim + info.num_actions) if cfg.encoder == "p2r" else None
+    return Experiment(cfg, run_dir, make_env, info, representation)

@@ -1,9 +1,9 @@
 """A population of policies evaluated in one batched pass, the pairing schedule and the embedding table.
 
 Every policy's actor and critic have the same shape, so their parameters are stacked along a leading
-policy dimension ``[A, ...]``. A forward pass routes each row to its policy's slice: rows are scattered
-into a padded ``[A, max_rows, features]`` block and every layer is one ``torch.baddbmm`` for all
-policies together (no Python loop over policies).
+policy dimension ``[A, ...]``. A forward pass routes each row to its policy's slice: rows are sorted
+by policy into an ``[A, rows_per_policy, features]`` block (zero-padded when the counts differ) and
+every layer is one ``torch.baddbmm`` for all policies together (no Python loop over policies).
 
 Pairing (Algorithm 1, cooperative form): the E envs are cut into A equal blocks; in block ``b`` slot 0
 is policy ``b`` and slot 1 is policy ``σ(b)``, with σ a fresh random derangement every iteration, so
@@ -29,16 +29,27 @@ PARTNER_ID = (AGENTS, "partner_id")
 PARTNER_EMBEDDING = (AGENTS, "partner_embedding")
 
 
-def route(policy_id: torch.Tensor, num_policies: int) -> tuple[torch.Tensor, int]:
-    """Each row's position inside its policy's group, and the size of the largest group."""
+def route(policy_id: torch.Tensor, num_policies: int) -> tuple[torch.Tensor, torch.Tensor | None, int]:
+    """How rows reach their policy's group: ``(order, position, width)``.
+
+    ``order`` sorts rows by policy. When every policy has the same number of rows (what the
+    pairing produces) the sorted rows reshape to ``[A, n, ...]`` and ``position`` is ``None``;
+    otherwise ``position`` is each sorted row's slot in a zero-padded ``[A, width, ...]`` block.
+    """
     if policy_id.numel() and (policy_id.min() < 0 or policy_id.max() >= num_policies):
         raise ValueError(
             f"policy_id must lie in [0, {num_policies}), got values in "
             f"[{int(policy_id.min())}, {int(policy_id.max())}]"
         )
-    one_hot = nn.functional.one_hot(policy_id, num_policies)
-    position = (one_hot.cumsum(0) - 1).gather(1, policy_id[:, None]).squeeze(1)
-    return position, int(one_hot.sum(0).max()) if policy_id.numel() else 0
+    order = torch.argsort(policy_id, stable=True)
+    counts = torch.bincount(policy_id, minlength=num_policies)
+    width = int(counts.max()) if policy_id.numel() else 0
+    if (counts == width).all():
+        return order, None, width
+    start = torch.cumsum(counts, 0) - counts
+    sorted_id = policy_id[order]
+    position = torch.arange(policy_id.numel(), device=policy_id.device) - start[sorted_id]
+    return order, position, width
 
 
 class StackedMLP(nn.Module):
@@ -83,17 +94,23 @@ class StackedMLP(nn.Module):
     def forward(self, x: torch.Tensor, policy_id: torch.Tensor) -> torch.Tensor:
         if x.shape[:-1] != policy_id.shape:
             raise ValueError(f"x {tuple(x.shape)} and policy_id {tuple(policy_id.shape)} must share leading dims")
-        lead = x.shape[:-1]
+        lead, num_policies = x.shape[:-1], self.num_policies
         rows, ids = x.reshape(-1, x.shape[-1]), policy_id.reshape(-1)
-        position, width = route(ids, self.num_policies)
-        h = rows.new_zeros(self.num_policies, width, rows.shape[-1])
-        h[ids, position] = rows
+        order, position, width = route(ids, num_policies)
+        if position is None:
+            h = rows[order].reshape(num_policies, width, -1)
+        else:
+            sorted_id = ids[order]
+            h = rows.new_zeros(num_policies, width, rows.shape[-1])
+            h[sorted_id, position] = rows[order]
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
             h = torch.baddbmm(b, h, w)
             if i < last:
                 h = self.activation(h)
-        return h[ids, position].reshape(*lead, self.out_features)
+        h = h.reshape(-1, self.out_features) if position is None else h[sorted_id, position]
+        out = torch.empty_like(h).index_copy_(0, order, h)
+        return out.reshape(*lead, self.out_features)
 
     def member(self, index: int) -> nn.Sequential:
         """Policy ``index`` as a plain ``nn.Sequential`` of ``nn.Linear`` (a copy, for checks and export)."""
@@ -182,10 +199,10 @@ class PartnerConditioning(TensorDictModuleBase):
         self.embedding_table.copy_(tangent.detach())
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        env_shape = tensordict.batch_size
-        if env_shape[-1:] != self.pairing.shape[:1]:
-            raise ValueError(f"expected {self.pairing.shape[0]} envs in the batch, got batch_size {tuple(env_shape)}")
-        policy_id = self.pairing.expand(*env_shape, 2)
+        shape, num_envs = tensordict.batch_size, self.pairing.shape[0]
+        if shape[:1] != (num_envs,):
+            raise ValueError(f"expected the batch to start with the {num_envs} envs, got batch_size {tuple(shape)}")
+        policy_id = self.pairing.view(num_envs, *[1] * (len(shape) - 1), 2).expand(*shape, 2)
         partner_id = policy_id.flip(-1)
         tensordict.set(POLICY_ID, policy_id.clone())
         tensordict.set(PARTNER_ID, partner_id.clone())
