@@ -94,6 +94,29 @@ def test_mobius_matvec_is_eq8(c):
 
 
 @pytest.mark.parametrize("c", CURVATURES)
+def test_fused_expmap0_add_equals_the_composition(c):
+    v = torch.randn(40, 5, dtype=torch.float64, generator=torch.Generator().manual_seed(16)) * 1.5
+    v[0] = 0  # the origin
+    for b in (ball_points(1, 5, c, max_radius=0.8, seed=17)[0], ball_points(40, 5, c, max_radius=0.95, seed=18)):
+        z = g.mobius_add(g.expmap0(v, c), b, c)
+        torch.testing.assert_close(g.expmap0_add(v, b, c), z, rtol=1e-10, atol=1e-12)
+        torch.testing.assert_close(g.logmap0_expmap0_add(v, b, c), g.logmap0(z, c), rtol=1e-9, atol=1e-10)
+    # -b ⊕ b = 0: the cancellation case
+    b = ball_points(1, 5, c, max_radius=0.5, seed=19)[0]
+    torch.testing.assert_close(g.expmap0_add(g.logmap0(-b, c), b, c), torch.zeros(5, dtype=torch.float64), atol=1e-9, rtol=0)
+
+
+@pytest.mark.parametrize("scale", [0.0, 1.0, 1e4, 1e30])
+def test_fused_expmap0_add_float32_edge_cases(scale):
+    v = torch.randn(16, 4, generator=torch.Generator().manual_seed(20)) * scale
+    for b in (boundary_points(1, 4, seed=21)[0], torch.zeros(4)):
+        z = g.expmap0_add(v, b)
+        assert torch.isfinite(z).all() and (z.norm(dim=-1) < 1).all()
+        assert_finite_with_grad(lambda t, s: g.expmap0_add(t, s), v, b)
+        assert_finite_with_grad(lambda t, s: g.logmap0_expmap0_add(t, s), v, b)
+
+
+@pytest.mark.parametrize("c", CURVATURES)
 def test_gyromidpoint(c):
     x = ball_points(12, 3, c, seed=14).reshape(4, 3, 3)
     w = torch.rand(4, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(15)) + 0.1

@@ -9,6 +9,15 @@ from torchrl_p2r import P2REncoder, P2RLoss, crpb, riemannian_optimizer
 NUM_STATES, NUM_ACTIONS, NUM_POLICIES, T, W = 6, 4, 5, 24, 4
 
 
+@pytest.fixture(autouse=True)
+def one_thread():
+    """The tensors are small; on a shared machine extra threads only wait for each other."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 def make_mdp(seed=0):
     gen = torch.Generator().manual_seed(seed)
     transitions = torch.softmax(2 * torch.randn(NUM_STATES, NUM_ACTIONS, NUM_STATES, generator=gen), -1)
