@@ -140,8 +140,9 @@ def _expmap0_add_coefficients(v: torch.Tensor, b: torch.Tensor, c) -> tuple[torc
     """Per-row (A, B, ‖z‖) with ``z = A v + B b = project(exp_0(v) ⊕_c b)``, from two reductions over v.
 
     With ``y = exp_0(v) = a v`` (a = tanh(√c‖v‖)/(√c‖v‖), ‖y‖ capped at geoopt's projection radius),
-    eq. 3 gives ``y ⊕ b = ((1 + 2c⟨y,b⟩ + c‖b‖²) y + (1 - c‖y‖²) b) / (1 + 2c⟨y,b⟩ + c²‖y‖²‖b‖²)``;
-    every inner product is a multiple of ‖v‖² or ⟨v,b⟩, so ‖z‖ needs no third pass over v.
+    eq. 3 gives ``y ⊕ b = ((1 + 2c⟨y,b⟩ + c‖b‖²) y + (1 - c‖y‖²) b) / D`` with
+    ``D = 1 + 2c⟨y,b⟩ + c²‖y‖²‖b‖²``, and ``‖y ⊕ b‖² = (‖y‖² + 2⟨y,b⟩ + ‖b‖²) / D``: every inner
+    product is a multiple of ‖v‖² or ⟨v,b⟩, so nothing else is reduced over v.
     """
     c = check_curvature(c)
     sqrt_c, max_frac = math.sqrt(c), _max_radius_fraction(v.dtype)
@@ -150,17 +151,14 @@ def _expmap0_add_coefficients(v: torch.Tensor, b: torch.Tensor, c) -> tuple[torc
         v_norm, _ = _norm_and_direction(v)
     v_norm = v_norm.clamp_min(1e-15)
     vb = (v @ b).unsqueeze(-1) if b.dim() == 1 else (v * b).sum(-1, keepdim=True)
-    b2 = (b * b).sum(-1, keepdim=True)
-    y_frac = _gm.tanh(sqrt_c * v_norm).clamp_max(max_frac)  # √c‖y‖
+    cb2 = c * (b * b).sum(-1, keepdim=True)
+    y_frac = torch.tanh(sqrt_c * v_norm).clamp_max(max_frac)  # √c‖y‖
     a = y_frac / (sqrt_c * v_norm)
-    cyb, cy2 = 2 * c * a * vb, y_frac.square()
-    den = (1 + cyb + cy2 * c * b2).clamp_min(1e-15)
-    coef_v = (1 + cyb + c * b2) * a / den
-    coef_b = (1 - cy2) / den
-    z2 = (coef_v * v_norm).square() + 2 * (coef_v * vb) * coef_b + coef_b.square() * b2  # products ordered to avoid overflow
-    z_frac = (z2.clamp_min(0) * c).sqrt()  # √c‖z‖
+    cyb2, cy2 = (2 * c) * a * vb, y_frac.square()  # 2c⟨y,b⟩, c‖y‖²
+    den = (1 + cyb2 + cy2 * cb2).clamp_min(1e-15)
+    z_frac = ((cy2 + cyb2 + cb2).clamp_min(0) / den).sqrt()  # √c‖z‖
     shrink = torch.where(z_frac > max_frac, max_frac / z_frac.clamp_min(1e-15), torch.ones_like(z_frac))
-    return coef_v * shrink, coef_b * shrink, z_frac * shrink / sqrt_c
+    return (1 + cyb2 + cb2) * a * (shrink / den), (1 - cy2) * (shrink / den), z_frac * shrink / sqrt_c
 
 
 def expmap0_add(v: torch.Tensor, b: torch.Tensor, c=1.0) -> torch.Tensor:
@@ -172,8 +170,8 @@ def expmap0_add(v: torch.Tensor, b: torch.Tensor, c=1.0) -> torch.Tensor:
 def logmap0_expmap0_add(v: torch.Tensor, b: torch.Tensor, c=1.0) -> torch.Tensor:
     """``log_0(exp_0(v) ⊕_c b)``: equal to ``logmap0(expmap0_add(v, b))``, without a pass to re-measure the norm."""
     coef_v, coef_b, z_norm = _expmap0_add_coefficients(v, b, c)
-    sqrt_c_z = math.sqrt(check_curvature(c)) * z_norm.clamp_min(1e-15)
-    to_tangent = _gm.artanh(sqrt_c_z) / sqrt_c_z
+    sqrt_c_z = math.sqrt(check_curvature(c)) * z_norm.clamp_min(1e-15)  # <= the projection radius < 1
+    to_tangent = torch.atanh(sqrt_c_z) / sqrt_c_z
     return torch.addcmul((to_tangent * coef_b) * b, to_tangent * coef_v, v)
 
 

@@ -34,13 +34,13 @@ def crpb(embeddings: torch.Tensor, policy_ids: torch.Tensor, c: float = 1.0) -> 
     if (radius >= 1).any():
         i = int(radius.argmax())
         raise ValueError(f"crpb embeddings must lie inside the ball (√c‖z‖ < 1, c={c}); embedding {i} has √c‖z‖={float(radius[i]):.9g}")
-    return _intra_inter_ratio(z, policy_ids.reshape(-1), lambda x: geometry.pairwise_dist(x, c))
+    return _intra_inter_ratio(z, policy_ids.reshape(-1).cpu(), lambda x: geometry.pairwise_dist(x, c))
 
 
 def cluster_ratio(embeddings: torch.Tensor, policy_ids: torch.Tensor) -> float:
     """Intra-inter cluster ratio with Euclidean distances (Grover et al., 2018)."""
     z = _as_points(embeddings, policy_ids, "cluster_ratio")
-    return _intra_inter_ratio(z, policy_ids.reshape(-1), lambda x: torch.cdist(x, x))
+    return _intra_inter_ratio(z, policy_ids.reshape(-1).cpu(), lambda x: torch.cdist(x, x, compute_mode="donot_use_mm_for_euclid_dist"))
 
 
 def _as_points(embeddings: torch.Tensor, policy_ids: torch.Tensor, name: str) -> torch.Tensor:
@@ -50,7 +50,7 @@ def _as_points(embeddings: torch.Tensor, policy_ids: torch.Tensor, name: str) ->
         raise ValueError(f"{name} policy_ids must have shape {tuple(embeddings.shape[:-1])}, got {getattr(policy_ids, 'shape', type(policy_ids))}")
     if policy_ids.is_floating_point() or policy_ids.dtype == torch.bool:
         raise TypeError(f"{name} policy_ids must be an integer tensor, got dtype {policy_ids.dtype}")
-    z = embeddings.detach().reshape(-1, embeddings.shape[-1]).double()
+    z = embeddings.detach().reshape(-1, embeddings.shape[-1]).double().cpu()  # small: measured on the CPU
     if not torch.isfinite(z).all():
         raise ValueError(f"{name} embeddings contain NaN or infinite values")
     return z
