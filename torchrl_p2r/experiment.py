@@ -32,7 +32,7 @@ from tqdm import tqdm
 
 from torchrl_p2r.data import RepresentationBuffer, agent_segments, by_policy
 from torchrl_p2r.objectives.mappo import PopulationMAPPOLoss
-from torchrl_p2r.population import Population, random_derangement
+from torchrl_p2r.population import NonFiniteError, Population, random_derangement
 
 CHECKPOINT = "checkpoint.pt"
 # what a PPO minibatch needs once advantages are computed
@@ -59,10 +59,6 @@ class EnvInfo:
     # per-agent parts of the reward; the team's is their sum over agents, shared by both for training
     sparse_reward_key: tuple = ("agents", "sparse_reward")
     shaped_reward_key: tuple | None = ("agents", "shaped_reward")  # None: the env reward is used as is
-
-
-class NonFiniteError(FloatingPointError):
-    """A NaN or infinity in an observation or a loss; the message names the iteration."""
 
 
 def check_finite(value: torch.Tensor, what: str, iteration: int) -> None:
@@ -157,6 +153,9 @@ class Experiment:
     ):
         self.cfg, self.run_dir, self.make_env, self.info = cfg, Path(run_dir), make_env, env_info
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        # Small batched ops dominate: one intra-op thread avoids the thread barriers that stall when
+        # the cores are busy (measured 20x slower collection with 2 threads on a loaded 2-core box).
+        torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
         self.generator = torch.Generator().manual_seed(cfg.seed)
         workers = max(1, cfg.collector.workers)
@@ -381,8 +380,15 @@ class Experiment:
         bar = tqdm(total=self.iterations, initial=self.iteration, desc="iterations", unit="it", dynamic_ncols=True)
         last_return = float("nan")
         t0 = time.perf_counter()
+        batches = iter(collector)
         try:
-            for batch in collector:
+            while True:
+                try:
+                    batch = next(batches)
+                except StopIteration:
+                    break
+                except NonFiniteError as err:  # raised by the policy while collecting
+                    raise NonFiniteError(f"iteration {self.iteration + 1}: {err}; stopping the run") from None
                 self.iteration += 1
                 frames_done = (self.iteration - 1) * self.frames_per_batch
                 t_collect = time.perf_counter() - t0
@@ -533,7 +539,7 @@ def validate_config(cfg: DictConfig) -> None:
     num_envs = _positive_int(cfg, "num_envs")
     steps = _positive_int(cfg, "steps_per_batch")
     frames = _positive_int(cfg, "frames")
-    for key in ("ppo.epochs", "ppo.minibatches", "checkpoint_every", "eval.episodes_per_policy"):
+    for key in ("ppo.epochs", "ppo.minibatches", "checkpoint_every", "eval.episodes_per_policy", "threads"):
         _positive_int(cfg, key)
     if num_envs % (population * workers):
         raise ConfigError(

@@ -126,8 +126,16 @@ class StackedMLP(nn.Module):
         return nn.Sequential(*layers)
 
 
+class NonFiniteError(FloatingPointError):
+    """A NaN or infinity where training cannot go on (an observation, a loss, an embedding)."""
+
+
 class PopulationActor(nn.Module):
-    """Logits ``[..., 2, K]`` from own observation ⊕ partner embedding, per agent, by its policy."""
+    """Logits ``[..., 2, K]`` from own observation ⊕ partner embedding, per agent, by its policy.
+
+    A non-finite observation raises :class:`NonFiniteError` here, before it can turn into NaN
+    probabilities inside the sampler.
+    """
 
     def __init__(self, num_policies, observation_dim, embedding_dim, num_actions, num_cells, obs_scale):
         super().__init__()
@@ -135,6 +143,8 @@ class PopulationActor(nn.Module):
         self.net = StackedMLP(num_policies, observation_dim + embedding_dim, num_actions, num_cells, out_scale=0.01)
 
     def forward(self, observation, partner_embedding, policy_id):
+        if not torch.isfinite(observation).all():
+            raise NonFiniteError(f"the observation has {(~torch.isfinite(observation)).sum().item()} NaN/inf value(s)")
         obs = observation.flatten(policy_id.ndim) * self.obs_scale
         return self.net(torch.cat([obs, partner_embedding], -1), policy_id)
 

@@ -8,6 +8,7 @@ opponent: population       # pommerman: population | simple_agent
 population: 2              # A policies (>= 2); the paper uses 10
 seed: 0
 device: cpu
+threads: 1                 # torch intra-op threads; 1 is fastest for these small batched ops on a shared CPU
 frames: 3_072_000          # env frames (steps x envs); a multiple of num_envs * steps_per_batch
 num_envs: 128              # in total, split over collector workers; a multiple of population (x workers)
 steps_per_batch: 400       # per env per iteration (one Overcooked episode)
