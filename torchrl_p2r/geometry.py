@@ -19,6 +19,10 @@ Public functions:
     pairwise_dist(x, c)                 [..., N, d] -> [..., N, N]
     gyromidpoint(x, weights, c)         weighted Möbius gyromidpoint over dim -2
 
+Two printing slips of the paper are not followed: eq. 3 prints ``(1 + c‖x‖²) y`` in the numerator
+where the gyrovector sum (Ganea et al., 2018; geoopt) has ``(1 - c‖x‖²) y`` (the printed form
+leaves the ball), and eq. 4 prints ``v / √(c‖v‖)`` for ``v / (√c‖v‖)``.
+
 Numerics (float32): geoopt clamps artanh at 1 - 1e-7 and tanh at 15, and its projection keeps
 points at norm <= (1 - 4e-3)/√c. ``expmap0`` here also survives tangent vectors whose squared
 norm overflows (geoopt's returns 0 for ‖v‖ ≳ 1e19): the norm is taken after scaling by the
