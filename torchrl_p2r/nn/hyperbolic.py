@@ -17,7 +17,6 @@ the tangent vector ``s·u`` (the scale multiplies the weight, which is cheaper t
 
 from __future__ import annotations
 
-import math
 import warnings
 from collections.abc import Sequence
 
