@@ -106,6 +106,23 @@ def test_fused_expmap0_add_equals_the_composition(c):
     torch.testing.assert_close(g.expmap0_add(g.logmap0(-b, c), b, c), torch.zeros(5, dtype=torch.float64), atol=1e-9, rtol=0)
 
 
+@pytest.mark.parametrize("c", [0.5, 1.0])
+def test_fused_expmap0_add_gradients_equal_the_composition(c):
+    gen = torch.Generator().manual_seed(22)
+    v = (torch.randn(12, 4, dtype=torch.float64, generator=gen) * 1.2).requires_grad_()
+    b = ball_points(1, 4, c, max_radius=0.7, seed=23)[0].requires_grad_()
+    r = torch.randn(12, 4, dtype=torch.float64, generator=gen)
+    for fused, composed in (
+        (g.expmap0_add, lambda v, b: g.mobius_add(g.expmap0(v, c), b, c)),
+        (g.logmap0_expmap0_add, lambda v, b: g.logmap0(g.mobius_add(g.expmap0(v, c), b, c), c)),
+    ):
+        got = torch.autograd.grad((fused(v, b, c) * r).sum(), (v, b))
+        want = torch.autograd.grad((composed(v, b) * r).sum(), (v, b))
+        for x, y in zip(got, want):
+            torch.testing.assert_close(x, y, rtol=1e-8, atol=1e-10)
+    assert torch.autograd.gradcheck(lambda v, b: g.logmap0_expmap0_add(v, b, c), (v, b))
+
+
 @pytest.mark.parametrize("scale", [0.0, 1.0, 1e4, 1e30])
 def test_fused_expmap0_add_float32_edge_cases(scale):
     v = torch.randn(16, 4, generator=torch.Generator().manual_seed(20)) * scale
