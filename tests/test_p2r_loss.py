@@ -169,3 +169,14 @@ def test_bad_input_errors():
         P2RLoss(epsilon=0)
     with pytest.raises(ValueError, match="differs from the encoder's curvature"):
         P2RLoss(P2REncoder(3, 2, c=1.0), c=2.0)
+
+
+def test_finite_values_and_gradients_at_the_boundary_in_float32():
+    ids = torch.tensor([0, 0, 1, 1, 2, 2])
+    z = torch.randn(6, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(5))
+    z = (z / z.norm(dim=-1, keepdim=True) * (1 - 1e-7)).float().requires_grad_()
+    out = run(P2RLoss(mode="ens"), z, ids)
+    total = out["loss_con"] + out["loss_dis"]
+    assert torch.isfinite(total)
+    total.backward()
+    assert torch.isfinite(z.grad).all()
