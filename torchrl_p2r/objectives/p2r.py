@@ -32,6 +32,9 @@ Outputs (the sum of ``loss_*`` is the minimised objective):
 - always: ``distance_intra`` / ``distance_inter``, the mean geodesic distance over all pairs of
   embeddings of the same / of different policies (detached; NaN when the batch has no such pair).
 
+The paper gives no values for ε, μ and β; the defaults (1, 0.1, 1) are this package's, chosen on
+the synthetic-policy test (tests/test_p2r_learning.py).
+
 Requirements: "con" and "ens" need at least 2 embeddings for every policy, "dis" and "ens" at
 least 2 policies. Embeddings must lie strictly inside the ball. The loss is computed in float64
 (the [N, N] distance matrix is small) and returned in the embeddings' dtype.
