@@ -1,0 +1,85 @@
+"""A PettingZoo ParallelEnv face for one Pommerman game, on top of the batched step (batch of one)."""
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from . import constants as C
+from .board_generator import generate_boards
+from .forward_model import RESULT_NAMES, step
+from .observations import FEATURIZED_DIM, featurized
+from .render import render_ascii, render_rgb
+from .state import initial_state
+
+
+class PommermanParallelEnv(ParallelEnv):
+    """Agents "agent_0" and "agent_1"; observations are the flat ``featurized`` vectors (900 float32)."""
+
+    metadata = {"name": "pommerman_one_vs_one_v0", "render_modes": ["ansi", "rgb_array"], "is_parallelizable": True}
+
+    def __init__(self, render_mode: str | None = None, max_steps: int = C.MAX_STEPS):
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode={render_mode!r}; allowed: None, {self.metadata['render_modes']}")
+        self.render_mode, self.max_steps = render_mode, max_steps
+        self.possible_agents = [f"agent_{i}" for i in range(C.NUM_AGENTS)]
+        self.agents = []
+        self._rng = torch.Generator()
+        self._rng.manual_seed(int(torch.seed()))
+        self._state = None
+
+    @functools.lru_cache(maxsize=None)
+    def observation_space(self, agent):
+        return spaces.Box(low=0.0, high=1.0, shape=(FEATURIZED_DIM,), dtype=np.float32)
+
+    @functools.lru_cache(maxsize=None)
+    def action_space(self, agent):
+        return spaces.Discrete(C.NUM_ACTIONS)
+
+    def _observations(self):
+        obs = featurized(self._state, self.max_steps)[0].numpy()
+        return {a: obs[i] for i, a in enumerate(self.possible_agents) if a in self.agents}
+
+    def reset(self, seed=None, options=None):
+        if seed is not None:
+            self._rng.manual_seed(int(seed))
+        board, items = generate_boards(1, self._rng)
+        self._state = initial_state(board, items)
+        self.agents = list(self.possible_agents)
+        return self._observations(), {a: {} for a in self.agents}
+
+    def step(self, actions):
+        if not self.agents:
+            raise RuntimeError("step() called on a finished game; call reset() first")
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"actions lack {missing}; expected one action per live agent {self.agents}")
+        joint = []
+        for a in self.possible_agents:
+            value = actions.get(a, C.STOP) if a in self.agents else C.STOP
+            if not (isinstance(value, (int, np.integer)) and 0 <= int(value) < C.NUM_ACTIONS):
+                raise ValueError(f"action for {a} is {value!r}; allowed: integers 0..{C.NUM_ACTIONS - 1}")
+            joint.append(int(value))
+        self._state, rewards, done, result = step(self._state, torch.tensor([joint]), self.max_steps)
+        d = bool(done[0])
+        timeout = int(self._state["step_count"][0]) >= self.max_steps
+        terminated = d and not (timeout and bool(self._state["alive"][0].all()))
+        obs = self._observations()
+        rew = {a: float(rewards[0, i]) for i, a in enumerate(self.possible_agents) if a in self.agents}
+        info = {a: {"result": RESULT_NAMES[int(result[0])]} for a in self.agents}
+        terms = {a: terminated for a in self.agents}
+        truncs = {a: d and not terminated for a in self.agents}
+        if d:
+            self.agents = []
+        return obs, rew, terms, truncs, info
+
+    def render(self):
+        if self._state is None or self.render_mode is None:
+            return None
+        return render_ascii(self._state) if self.render_mode == "ansi" else render_rgb(self._state)
+
+    def close(self):
+        pass
