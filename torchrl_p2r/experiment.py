@@ -59,6 +59,7 @@ class EnvInfo:
     # per-agent parts of the reward; the team's is their sum over agents, shared by both for training
     sparse_reward_key: tuple = ("agents", "sparse_reward")
     shaped_reward_key: tuple | None = ("agents", "shaped_reward")  # None: the env reward is used as is
+    cooperative: bool = True  # False: zero-sum, each agent trains on its own reward and is scored by wins
 
 
 def check_finite(value: torch.Tensor, what: str, iteration: int) -> None:
@@ -95,24 +96,30 @@ class RepresentationSchedule:
 
 
 class EpisodeTracker:
-    """Team sparse return of every finished episode, attributed to the two policies that played it."""
+    """Each agent's sparse return over every finished episode, with the two policies that played it."""
 
     def __init__(self, num_envs: int):
-        self.running = torch.zeros(num_envs)
+        self.running = torch.zeros(num_envs, 2)
 
-    def update(self, team_reward: torch.Tensor, done: torch.Tensor, policy_id: torch.Tensor):
-        """``team_reward``/``done`` ``[E, T]``, ``policy_id [E, 2]`` → (returns [n], policies [n, 2])."""
+    def update(self, reward: torch.Tensor, done: torch.Tensor, policy_id: torch.Tensor):
+        """``reward [E, T, 2]``, ``done [E, T]``, ``policy_id [E, 2]`` → (returns [n, 2], policies [n, 2])."""
         returns, policies = [], []
-        for t in range(team_reward.shape[1]):
-            self.running += team_reward[:, t]
+        for t in range(reward.shape[1]):
+            self.running += reward[:, t]
             ended = done[:, t]
             if ended.any():
                 returns.append(self.running[ended].clone())
                 policies.append(policy_id[ended])
                 self.running[ended] = 0
         if not returns:
-            return torch.zeros(0), torch.zeros(0, 2, dtype=torch.long)
+            return torch.zeros(0, 2), torch.zeros(0, 2, dtype=torch.long)
         return torch.cat(returns), torch.cat(policies)
+
+
+def per_policy_mean(values: torch.Tensor, policies: torch.Tensor, num_policies: int) -> list[float]:
+    """Mean of ``values [n, 2]`` over each policy's agent-episodes (``policies [n, 2]``)."""
+    total = torch.zeros(num_policies).index_add_(0, policies.flatten(), values.flatten().float())
+    return (total / torch.bincount(policies.flatten(), minlength=num_policies).clamp_min(1)).tolist()
 
 
 def truncate_logs(log_dir: Path, last_step: int) -> None:
@@ -301,21 +308,29 @@ class Experiment:
         check_finite(batch.get(("next", "agents", "observation")), "the next observation", it)
         sparse = batch.get(("next", *info.sparse_reward_key)).sum(-2, keepdim=True)  # the team's, [E, T, 1, 1]
         stats = {}
-        if info.shaped_reward_key is not None:
+        if info.cooperative and info.shaped_reward_key is not None:
             shaped = batch.get(("next", *info.shaped_reward_key)).sum(-2, keepdim=True)
             lam = self.shaping_coefficient(frames_done)
             batch.set(("next", "agents", "reward"), (sparse + lam * shaped).expand(*batch.shape, 2, 1))
             stats["train/shaping_coefficient"] = lam
             stats["train/shaped_return_per_env_step"] = shaped.mean().item()
         done = batch.get(("next", "done")).squeeze(-1)
-        returns, policies = self.tracker.update(sparse[..., 0, 0], done, batch.get(("agents", "policy_id"))[:, 0])
-        if returns.numel():
+        agent_reward = batch.get(("next", *info.sparse_reward_key)).squeeze(-1)
+        returns, policies = self.tracker.update(agent_reward, done, batch.get(("agents", "policy_id"))[:, 0])
+        if not returns.shape[0]:
+            return stats
+        stats["train/episodes"] = returns.shape[0]
+        if info.cooperative:
+            team = returns.sum(-1, keepdim=True).expand(-1, 2)
+            stats["train/sparse_return"] = team[:, 0].mean().item()
+            per_policy, name = per_policy_mean(team, policies, self.cfg.population), "sparse_return"
+        else:
+            wins = returns > 0
             stats["train/sparse_return"] = returns.mean().item()
-            stats["train/episodes"] = returns.numel()
-            per_policy = torch.zeros(self.cfg.population).index_add_(0, policies.flatten(), returns.repeat_interleave(2))
-            counts = torch.bincount(policies.flatten(), minlength=self.cfg.population).clamp_min(1)
-            for a, r in enumerate((per_policy / counts).tolist()):
-                stats[f"policy/sparse_return_{a}"] = r
+            stats["train/draw_rate"] = (~wins.any(-1)).float().mean().item()
+            per_policy, name = per_policy_mean(wins, policies, self.cfg.population), "win_rate"
+        for a, value in enumerate(per_policy):
+            stats[f"policy/{name}_{a}"] = value
         return stats
 
     def _block_major(self, batch: TensorDictBase) -> TensorDictBase:
@@ -343,7 +358,9 @@ class Experiment:
                 check_finite(loss.detach(), "the PPO loss", it)
                 self.rl_optimizer.zero_grad(set_to_none=True)
                 loss.backward()
-                torch.nn.utils.clip_grad_norm_(self.loss.rl_parameters(), cfg.ppo.max_grad_norm)
+                # actor and critic clipped apart, so a large value gradient cannot shrink the policy's step
+                for net in (self.population.actor, self.population.critic):
+                    torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.ppo.max_grad_norm)
                 self.rl_optimizer.step()
                 for k in ("loss_objective", "loss_critic", "loss_entropy", "entropy", "kl_approx", "clip_fraction"):
                     if k in losses.keys():
@@ -430,8 +447,8 @@ class Experiment:
         curve = read_scalar(self.log_dir, "train/sparse_return")
         if curve:
             tail = [v for _, v in curve[-max(1, len(curve) // 10):]]
-            summary["final_sparse_return"] = sum(tail) / len(tail)
-            self.plot_returns(curve)
+            summary["final_sparse_return"] = sum(tail) / len(tail)  # mean over the last tenth of the run
+        self.plot_returns(curve)
         summary.update(self.evaluate())
         (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
         return summary
@@ -442,10 +459,12 @@ class Experiment:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        steps, values = zip(*curve)
-        frames = [s * self.frames_per_batch / 1e6 for s in steps]
         fig, ax = plt.subplots(figsize=(6, 3.5))
-        ax.plot(frames, values)
+        if curve:
+            steps, values = zip(*curve)
+            ax.plot([s * self.frames_per_batch / 1e6 for s in steps], values)
+        else:
+            ax.text(0.5, 0.5, "no episode has finished yet", ha="center", va="center", transform=ax.transAxes)
         ax.set_xlabel("env frames (millions)")
         ax.set_ylabel("sparse return per episode")
         ax.set_title(f"{self.cfg.env} {self.cfg.layout}, population {self.cfg.population}, encoder {self.cfg.encoder}")
@@ -478,9 +497,13 @@ class Experiment:
             collector.shutdown()
         finally:
             conditioning.pairing = saved
-        sparse = batch.get(("next", *info.sparse_reward_key)).sum((-1, -2))
+        reward = batch.get(("next", *info.sparse_reward_key)).squeeze(-1)  # [E, T, 2]
         first_episode = batch.get(("collector", "traj_ids")) == batch.get(("collector", "traj_ids"))[:, :1]
-        result = {"eval_sparse_return": (sparse * first_episode).sum(-1).mean().item()}
+        returns = (reward * first_episode[..., None]).sum(1)  # [E, 2], each env's first test episode
+        if info.cooperative:
+            result = {"eval_sparse_return": returns.sum(-1).mean().item()}
+        else:
+            result = {"eval_win_rate": (returns > 0).float().mean().item()}
         if self.loss.encoder is not None:
             segments = by_policy(agent_segments(batch, info.horizon, info.num_actions), cfg.population)
             z = self.loss.embed(segments.transpose(0, 1).to(cfg.device))  # [A, K, d]
@@ -596,6 +619,12 @@ def overcooked_env(num_envs: int, seed: int, *, layout: str, horizon: int, devic
     return OvercookedEnv(layout, num_envs, device=device, seed=seed, horizon=horizon, observation="featurized", shaping=0.0)
 
 
+def pommerman_env(num_envs: int, seed: int, *, device: str) -> EnvBase:
+    from envs.pommerman import PommermanEnv
+
+    return PommermanEnv(num_envs, device=device, seed=seed, observation="featurized")
+
+
 def env_setup(cfg: DictConfig) -> tuple[Callable[..., EnvBase], EnvInfo]:
     """The env factory (picklable, for collector workers) and what the loop needs to know about it."""
     from functools import partial
@@ -606,7 +635,11 @@ def env_setup(cfg: DictConfig) -> tuple[Callable[..., EnvBase], EnvInfo]:
         horizon = 400
         make = partial(overcooked_env, layout=cfg.layout, horizon=horizon, device=cfg.device)
         return make, EnvInfo(FEATURIZED_SIZE, NUM_ACTIONS, horizon)
-    raise ConfigError(f"env={cfg.env!r} is not available yet; choose one of overcooked")
+    from envs.pommerman.constants import MAX_STEPS, NUM_ACTIONS
+    from envs.pommerman.observations import FEATURIZED_DIM
+
+    make = partial(pommerman_env, device=cfg.device)
+    return make, EnvInfo(FEATURIZED_DIM, NUM_ACTIONS, MAX_STEPS, ("agents", "reward"), None, cooperative=False)
 
 
 def build_experiment(cfg: DictConfig, run_dir: Path) -> Experiment:

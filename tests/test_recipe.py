@@ -1,0 +1,71 @@
+"""`python recipes/mappo_p2r.py` as a user runs it: both envs end to end, SIGKILL + resume, bad config."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPE = ROOT / "recipes" / "mappo_p2r.py"
+# a few small iterations: 4 envs x 50 steps, one PPO epoch, one test episode per policy
+SMALL = ["num_envs=4", "steps_per_batch=50", "p2r.segment_len=50", "ppo.epochs=1", "ppo.minibatches=2",
+         "eval.episodes_per_policy=1", "p2r.trajectories=2"]
+
+
+def recipe(*args, **kwargs):
+    return subprocess.Popen([sys.executable, str(RECIPE), *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **kwargs)
+
+
+def scalar_steps(run_dir: Path, name: str) -> list[int]:
+    path = run_dir / "logs" / "scalars" / f"{name}.csv"
+    return [int(line.split(",")[0]) for line in path.read_text().splitlines() if line]
+
+
+@pytest.mark.parametrize("env", ["overcooked", "pommerman"])
+def test_recipe_runs_end_to_end(tmp_path, env):
+    run_dir = tmp_path / env
+    proc = recipe(f"env={env}", *SMALL, "frames=600", f"run_dir={run_dir}")
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err[-3000:]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["iterations"] == 3 and summary["frames"] == 600
+    assert scalar_steps(run_dir, "train/frames") == [1, 2, 3]
+    assert 0 <= summary["crpb"] and (run_dir / "final_embeddings.pt").exists()
+    assert (run_dir / "returns.png").stat().st_size > 0
+    assert "iterations" in err  # the tqdm progress bar
+
+
+def test_sigkill_after_a_checkpoint_then_resume_loses_no_log_rows(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = recipe(*SMALL, "frames=40000", f"run_dir={run_dir}")  # 200 iterations: killed long before the end
+    checkpoint = run_dir / "checkpoint.pt"
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        if checkpoint.exists() and torch.load(checkpoint, weights_only=True)["iteration"] >= 2:
+            break
+        time.sleep(0.5)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate()
+    assert proc.returncode == -signal.SIGKILL
+    done = torch.load(checkpoint, weights_only=True)["iteration"]
+    target = done + 2
+    resumed = recipe(f"resume={run_dir}", f"frames={target * 200}")
+    out, err = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, err[-3000:]
+    assert json.loads((run_dir / "summary.json").read_text())["iterations"] == target
+    for name in ("train/frames", "ppo/loss_objective", "time/fps"):
+        assert scalar_steps(run_dir, name) == list(range(1, target + 1)), name
+
+
+def test_bad_config_fails_at_start_with_the_option_and_allowed_values(tmp_path):
+    proc = recipe("layout=kitchen", f"run_dir={tmp_path / 'bad'}")
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 2
+    assert "layout='kitchen' is not allowed; choose one of cramped_room" in err
+    assert not (tmp_path / "bad" / "checkpoint.pt").exists()
