@@ -13,7 +13,7 @@ import torch
 
 from .state import OvercookedState
 from .tables import (DELIVERED, DISH, INTERACT, NEW_HELD, NEW_OBJECT, NEW_POT, NUM_POT_CODES, PLACED_ONION,
-                     TOOK_DISH, TOOK_SOUP, LayoutTables)
+                     TOOK_DISH, TOOK_SOUP, LayoutTables, lookup)
 
 _POT_CODES = NUM_POT_CODES + 1
 
@@ -40,28 +40,28 @@ def step(state: OvercookedState, actions: torch.Tensor, tables: LayoutTables,
               + out[..., TOOK_SOUP] * rewards.soup_pickup)
     _move(state, actions, tables)
     state.timestep += 1
-    state.pots = tables.cook[state.pots]  # 3 onions start cooking by themselves; cooking pots tick up to 20
+    state.pots = lookup(tables.cook, state.pots)  # 3 onions start cooking by themselves; cooking pots tick up to 20
     return sparse.float(), shaped.float()
 
 
 def _interact(state: OvercookedState, actions: torch.Tensor, tables: LayoutTables):
     node = state.pos * 4 + state.ori
-    target = tables.front[node]  # faced cell [E, 2]
-    terrain = tables.terrain[target] * (actions == INTERACT)  # floor (no effect) unless interacting
+    target = lookup(tables.front, node)  # faced cell [E, 2]
+    terrain = lookup(tables.terrain, target) * (actions == INTERACT)  # floor (no effect) unless interacting
     obj = state.objects.gather(1, target)
-    pot_col = tables.pot_of_cell[target]
+    pot_col = lookup(tables.pot_of_cell, target)
     pot = state.pots.gather(1, pot_col)
     base = (terrain * 4 + state.held) * 4
-    out = tables.interaction[(base + obj) * _POT_CODES + pot]  # [E, 2, 7], both on the state before the step
+    out = lookup(tables.interaction, (base + obj) * _POT_CODES + pot)  # [E, 2, 7], both on the state before the step
     # Player 1 acts on what player 0 left: redo its lookup where both face the same cell.
     same = target[:, 0] == target[:, 1]
     obj1 = torch.where(same, out[:, 0, NEW_OBJECT], obj[:, 1])
     pot1 = torch.where(same, out[:, 0, NEW_POT], pot[:, 1])
-    out[:, 1] = tables.interaction[(base[:, 1] + obj1) * _POT_CODES + pot1]
+    out[:, 1] = lookup(tables.interaction, (base[:, 1] + obj1) * _POT_CODES + pot1)
 
     # Dish pickup pays if no dish lies on a counter and fewer dishes are held than useful pots (pots from before the
     # interacts; counters and hands as they are when the player acts, so after player 0 for player 1).
-    useful_pots = tables.useful_pot[state.pots].sum(1)
+    useful_pots = lookup(tables.useful_pot, state.pots).sum(1)
     dishes_on_counters = (state.objects == DISH).sum(1)
     after_p0 = dishes_on_counters + (out[:, 0, NEW_OBJECT] == DISH).long() - (obj[:, 0] == DISH).long()
     counter_dishes = torch.stack([dishes_on_counters, after_p0], 1)
@@ -79,8 +79,8 @@ def _interact(state: OvercookedState, actions: torch.Tensor, tables: LayoutTable
 
 def _move(state: OvercookedState, actions: torch.Tensor, tables: LayoutTables) -> None:
     old = state.pos
-    new = tables.move[old, actions]
-    state.ori = tables.turn[state.ori, actions]
+    new = lookup(tables.move, old * 6 + actions)
+    state.ori = lookup(tables.turn, state.ori * 6 + actions)
     # Same target cell, or a swap: both players go back (their orientations still turn).
     collide = (new[:, 0] == new[:, 1]) | ((new[:, 0] == old[:, 1]) & (new[:, 1] == old[:, 0]))
     state.pos = torch.where(collide[:, None], old, new)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 
 from .state import OvercookedState
-from .tables import DISH, FEATURE_BLOCK, LOSSLESS_CHANNELS, ONION, SOUP, SOUP_ONIONS, LayoutTables
+from .tables import DISH, FEATURE_BLOCK, LOSSLESS_CHANNELS, ONION, SOUP, SOUP_ONIONS, LayoutTables, lookup
 
 URGENCY_STEPS = 40
 _OTHER = torch.tensor([1, 0])
@@ -27,9 +27,9 @@ def player_blocks(state: OvercookedState, tables: LayoutTables) -> torch.Tensor:
     """The 46-entry block of each player [E, 2, 46]."""
     E = state.pos.shape[0]
     node = state.pos * 4 + state.ori
-    block = tables.block[node * 4 + state.held]  # everything but the pots' contents, held object included
-    pots = tables.pot_features[state.pots]  # [E, P + 1, 7]; the scratch column reads "no pot" (zeros)
-    slots = tables.pot_slot[node].reshape(E, 4, 1).expand(E, 4, 7)
+    block = lookup(tables.block, node * 4 + state.held)  # all but the pots' contents, held object included
+    pots = lookup(tables.pot_features, state.pots)  # [E, P + 1, 7]; the scratch column reads "no pot" (zeros)
+    slots = lookup(tables.pot_slot, node).reshape(E, 4, 1).expand(E, 4, 7)
     per_slot = pots.gather(1, slots).reshape(E, 2, 2, 7)
     block[:, :, 23:30] = per_slot[:, :, 0]
     block[:, :, 33:40] = per_slot[:, :, 1]
@@ -37,31 +37,22 @@ def player_blocks(state: OvercookedState, tables: LayoutTables) -> torch.Tensor:
 
 
 class Featurizer:
-    """Builds the featurized observations and the global state of a batch together, from one flat source row per
-    game [E, S + 4]: the global state, then (other - own) position for player 0 and for player 1."""
+    """Builds the featurized observations and the global state of a batch together (they share the blocks)."""
 
     def __init__(self, tables: LayoutTables, horizon: int):
         self.tables, self.horizon = tables, horizon
         self.state_size = global_state_size(tables)
-        S, B = self.state_size, FEATURE_BLOCK
-        block0, block1 = list(range(B)), list(range(B, 2 * B))
-        xy0, xy1 = [2 * B, 2 * B + 1], [2 * B + 2, 2 * B + 3]
-        rel0, rel1 = [S, S + 1], [S + 2, S + 3]
-        order = [block0 + block1 + rel0 + xy0, block1 + block0 + rel1 + xy1]
-        self.order = torch.tensor(order, device=tables.device).flatten()
         self.one_hot = _OBJECT_ONE_HOT.to(tables.device)
 
     def __call__(self, state: OvercookedState, with_observation: bool = True):
         """(featurized [E, 2, 96] or None, global state [E, S])."""
         E = state.pos.shape[0]
         blocks = player_blocks(state, self.tables)
-        xy = self.tables.cell_xy[state.pos]  # [E, 2, 2]
-        rel = xy.flip(1) - xy
-        contents = self.one_hot[state.objects[:, self.tables.counter_cells]].reshape(E, -1)
+        xy = lookup(self.tables.cell_xy, state.pos)  # [E, 2, 2]
+        obs = torch.cat([blocks, blocks.flip(1), xy.flip(1) - xy, xy], 2) if with_observation else None
+        contents = lookup(self.one_hot, state.objects.index_select(1, self.tables.counter_cells)).reshape(E, -1)
         elapsed = state.timestep.float()[:, None] / self.horizon
-        source = torch.cat([blocks.reshape(E, -1), xy.reshape(E, 4), contents, elapsed, rel.reshape(E, 4)], 1)
-        obs = source.index_select(1, self.order).view(E, 2, -1) if with_observation else None
-        return obs, source[:, :self.state_size]
+        return obs, torch.cat([blocks.reshape(E, -1), xy.reshape(E, 4), contents, elapsed], 1)
 
 
 def featurized(state: OvercookedState, tables: LayoutTables, horizon: int = 400) -> torch.Tensor:
@@ -77,19 +68,21 @@ def lossless(state: OvercookedState, tables: LayoutTables, horizon: int) -> torc
     """[E, 2, 26, H, W] float32 (see the module docstring for the axis order)."""
     E, N = state.pos.shape[0], tables.num_cells
     dev = state.pos.device
-    shared = torch.zeros(E, LOSSLESS_CHANNELS, N, device=dev)
-    shared[:, 10:16] = tables.static_layers
-    # Objects outside pots: on counters, and held ones at the holder's cell.
-    objects = state.objects.scatter(1, state.pos, state.held)
+    # Channels 16..25 are the same for both players; build them once.
+    dynamic = torch.zeros(E, LOSSLESS_CHANNELS - 16, N, device=dev)
+    objects = state.objects.scatter(1, state.pos, state.held)  # held objects lie at the holder's cell
     soup = (objects == SOUP).float()
-    shared[:, 18] = soup * SOUP_ONIONS
-    shared[:, 21] = soup
-    shared[:, 22] = (objects == DISH).float()
-    shared[:, 23] = (objects == ONION).float()
-    pots = tables.pot_lossless[state.pots[:, :tables.num_pots]]  # [E, P, 4] -> channels 16, 18, 20, 21
-    shared[:, _POT_CHANNELS.to(dev)[:, None], tables.pot_cells] = pots.transpose(1, 2)
-    shared[:, 25] = (horizon - state.timestep < URGENCY_STEPS).float()[:, None]
-    out = shared[:, None].repeat(1, 2, 1, 1)
+    dynamic[:, 18 - 16] = soup * SOUP_ONIONS
+    dynamic[:, 21 - 16] = soup
+    dynamic[:, 22 - 16] = (objects == DISH).float()
+    dynamic[:, 23 - 16] = (objects == ONION).float()
+    pots = lookup(tables.pot_lossless, state.pots[:, :tables.num_pots])  # [E, P, 4] -> channels 16, 18, 20, 21
+    dynamic[:, (_POT_CHANNELS - 16).to(dev)[:, None], tables.pot_cells] = pots.transpose(1, 2)
+    dynamic[:, 25 - 16] = (horizon - state.timestep < URGENCY_STEPS).float()[:, None]
+    out = torch.empty(E, 2, LOSSLESS_CHANNELS, N, device=dev)
+    out[:, :, :10] = 0
+    out[:, :, 10:16] = tables.static_layers
+    out[:, :, 16:] = dynamic[:, None]
     other = _OTHER.to(dev)
     own, others = state.pos, state.pos[:, other]
     own_ori, other_ori = state.ori, state.ori[:, other]

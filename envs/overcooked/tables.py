@@ -29,6 +29,12 @@ NUM_POT_CODES = 22 * 4  # (tick + 1) in 0..21 times onions in 0..3
 NO_POT = NUM_POT_CODES  # the code of the scratch pot column that stands for "no pot here"
 
 
+def lookup(table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``table[index]`` for a table indexed on its first dimension; index_select is several times faster than
+    advanced indexing on CPU."""
+    return table.index_select(0, index.reshape(-1)).view(*index.shape, *table.shape[1:])
+
+
 def pot_code(onions, tick):
     """One integer per pot state (tick -1 idle, 0..20, 20 = ready); works on ints and tensors alike."""
     return (tick + 1) * 4 + onions
@@ -219,8 +225,8 @@ class LayoutTables:
         dev = torch.device(device)
         self.device = dev
         self.terrain = torch.tensor(terrain, dtype=torch.long, device=dev)
-        self.move = torch.tensor(move, dtype=torch.long, device=dev)  # [N, 6] destination if the cell is free
-        self.turn = torch.tensor(turn, dtype=torch.long, device=dev)  # [4, 6] orientation after an action
+        self.move = torch.tensor(move, dtype=torch.long, device=dev).flatten()  # [N * 6] destination, cell * 6 + action
+        self.turn = torch.tensor(turn, dtype=torch.long, device=dev).flatten()  # [4 * 6] orientation, ori * 6 + action
         self.front = torch.tensor(front, dtype=torch.long, device=dev).flatten()  # [N * 4] faced cell per node
         pot_of_cell = [self.num_pots] * N  # the scratch pot column where there is no pot
         for i, c in enumerate(self.pot_cells_list):
