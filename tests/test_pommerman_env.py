@@ -1,0 +1,212 @@
+"""PommermanEnv: specs, partial resets, a collector, observations and clear errors on bad input."""
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+from torchrl.envs.utils import check_env_specs
+
+from envs.pommerman import PommermanEnv
+from envs.pommerman import constants as C
+from envs.pommerman.forward_model import step
+from envs.pommerman.observations import FEATURIZED_DIM, STATE_DIM, bomb_maps, decode_state, featurized, global_state
+from envs.pommerman.state import MalformedStateError, load_records, to_records
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "conformance" / "pommerman"
+
+
+def _recorded_states():
+    lines = (DATA / "simple2_seed1.jsonl").read_text().splitlines()
+    return [json.loads(line)["state"] for line in lines[::25]]
+
+
+@pytest.mark.parametrize("observation", ["featurized", "planes"])
+def test_check_env_specs(observation):
+    env = PommermanEnv(num_envs=6, seed=0, observation=observation)
+    check_env_specs(env, break_when_any_done="both")
+
+
+def test_keys_and_shapes():
+    env = PommermanEnv(num_envs=5, seed=0)
+    td = env.reset()
+    assert td["agents", "observation"].shape == (5, 2, FEATURIZED_DIM)
+    assert td["state"].shape == (5, STATE_DIM)
+    spec = env.full_action_spec[env.action_key]
+    assert spec.shape == (5, 2) and spec.dtype == torch.int64 and spec.n == 6
+    td["agents", "action"] = torch.zeros(5, 2, dtype=torch.long)
+    out = env.step(td)["next"]
+    assert out["agents", "reward"].shape == (5, 2, 1)
+    for key in ("done", "terminated", "truncated"):
+        assert out[key].shape == (5, 1) and out[key].dtype == torch.bool
+
+
+def test_seeded_rollouts_are_deterministic():
+    rollouts = []
+    for _ in range(2):
+        env = PommermanEnv(num_envs=8, seed=3)
+        torch.manual_seed(0)
+        rollouts.append(env.rollout(60, break_when_any_done=False))
+    assert torch.equal(rollouts[0]["next", "state"], rollouts[1]["next", "state"])
+    other = PommermanEnv(num_envs=8, seed=4).reset()
+    assert not torch.equal(rollouts[0][:, 0]["state"], other["state"])
+
+
+def test_partial_reset_changes_only_masked_games():
+    env = PommermanEnv(num_envs=4, seed=0)
+    td = env.reset()
+    for _ in range(3):
+        td["agents", "action"] = torch.randint(0, 6, (4, 2))
+        td = env.step(td)["next"]
+    before = env.game_state.clone()
+    mask = torch.tensor([[True], [False], [True], [False]])
+    td = env.reset(td.set("_reset", mask))
+    after = env.game_state
+    assert torch.equal(after[1]["board"], before[1]["board"]) and torch.equal(after[3]["board"], before[3]["board"])
+    assert (after["step_count"][[0, 2]] == 0).all() and (after["step_count"][[1, 3]] == 3).all()
+    assert torch.equal(td["state"], global_state(after))
+
+
+def test_games_end_with_the_reference_rewards():
+    env = PommermanEnv(num_envs=64, seed=1)
+    r = env.rollout(400, break_when_any_done=False)
+    done = r["next", "done"][..., 0]
+    reward = r["next", "agents", "reward"][..., 0]
+    assert done.sum() > 64  # random play ends quickly; envs were reset by rollout
+    assert (reward[~done] == 0).all()
+    finished = reward[done]
+    assert set(map(tuple, finished.tolist())) <= {(1.0, -1.0), (-1.0, 1.0), (0.0, 0.0), (-1.0, -1.0)}
+    assert (r["next", "terminated"] | r["next", "truncated"]).eq(r["next", "done"]).all()
+
+
+def test_step_limit_truncates_with_minus_one_each():
+    env = PommermanEnv(num_envs=3, seed=0, max_steps=5)
+    td = env.reset()
+    for _ in range(5):
+        td["agents", "action"] = torch.zeros(3, 2, dtype=torch.long)  # everybody stands still
+        out = env.step(td)["next"]
+        td = out
+    assert out["done"].all() and out["truncated"].all() and not out["terminated"].any()
+    assert (out["agents", "reward"] == -1).all()
+
+
+def test_collector_runs_10k_frames():
+    collector = Collector(lambda: PommermanEnv(num_envs=50, seed=0), None, frames_per_batch=2500,
+                          total_frames=10_000, auto_register_policy_transforms=False)
+    frames, episodes = 0, 0
+    for batch in collector:
+        frames += batch.numel()
+        episodes += int(batch["next", "done"].sum())
+    collector.shutdown()
+    assert frames == 10_000 and episodes > 100
+
+
+def test_featurized_observation_matches_the_state():
+    state = load_records(_recorded_states())
+    obs = featurized(state).view(len(state), 2, -1)
+    planes = obs[..., :14 * 64].view(len(state), 2, 14, 64)
+    board = state["board"]
+    for k, value in enumerate((C.PASSAGE, C.RIGID, C.WOOD, C.BOMB, C.FLAMES, C.EXTRA_BOMB, C.INCR_RANGE, C.KICK)):
+        assert torch.equal(planes[:, 0, k] == 1, board == value)
+    life, blast, direction = bomb_maps(state)
+    assert torch.allclose(planes[:, 1, 8] * 10, life.float()) and torch.allclose(planes[:, 1, 9] * 10, blast.float())
+    assert torch.allclose(planes[:, 0, 11] * 3, state["flame_max"].float())
+    for i in range(2):
+        own = planes[:, i, 12].argmax(1)
+        assert torch.equal(own, state["agent_pos"][:, i])
+        assert torch.equal(planes[:, i, 13] == 1, board == C.AGENT0 + 1 - i)
+        assert torch.allclose(obs[:, i, -4] * 10, state["ammo"][:, i].float())
+    assert torch.allclose(obs[:, 0, -1] * 800, state["step_count"].float())
+
+
+def test_decode_state_inverts_global_state():
+    state = load_records(_recorded_states())
+    view = decode_state(global_state(state))
+    assert torch.equal(view["board"], state["board"])
+    assert torch.equal(view["bomb_blast_strength"], bomb_maps(state)[1])
+    for key, ref in (("position", "agent_pos"), ("ammo", "ammo"), ("blast_strength", "blast"),
+                     ("can_kick", "can_kick"), ("alive", "alive")):
+        assert torch.equal(view[key], state[ref]), key
+
+
+def test_state_records_round_trip():
+    records = _recorded_states()
+    back = to_records(load_records(records))
+    for rec, got in zip(records, back):
+        for key in ("board", "bomb_life", "bomb_blast_strength", "bomb_moving_direction", "flame_life", "agents",
+                    "bombs", "items", "step_count"):
+            assert got[key] == rec[key], key
+
+
+@pytest.mark.parametrize("action, error, match", [
+    (torch.zeros(4, 3, dtype=torch.long), ValueError, r"shape \(4, 2\)"),
+    (torch.zeros(4, dtype=torch.long), ValueError, r"shape \(4, 2\)"),
+    (torch.zeros(4, 2), TypeError, "integer"),
+    (torch.full((4, 2), 6), ValueError, "action 6 out of range"),
+    (torch.full((4, 2), -1), ValueError, "action -1 out of range"),
+])
+def test_bad_actions_raise(action, error, match):
+    env = PommermanEnv(num_envs=4, seed=0)
+    env.reset()
+    td = TensorDict({"agents": TensorDict({"action": action}, [4])}, [4])
+    with pytest.raises(error, match=match):
+        env.step(td)
+
+
+def test_bad_constructor_arguments_raise():
+    with pytest.raises(ValueError, match="observation='pixels'"):
+        PommermanEnv(2, observation="pixels")
+    with pytest.raises(ValueError, match="num_envs"):
+        PommermanEnv(0)
+
+
+def _edited(**changes):
+    rec = json.loads(json.dumps(_recorded_states()[3]))
+    for path, value in changes.items():
+        target = rec
+        keys = path.split(".")
+        for k in keys[:-1]:
+            target = target[int(k)] if isinstance(target, list) else target[k]
+        target[int(keys[-1]) if isinstance(target, list) else keys[-1]] = value
+    return rec
+
+
+@pytest.mark.parametrize("changes, match", [
+    ({"board.0.0": 13}, "board holds"),
+    ({"board": [[0] * 8] * 7}, "8x8"),
+    ({"agents.0.position": [8, 1]}, "off the 8x8 board"),
+    ({"agents.1.ammo": 11}, "ammo = 11"),
+    ({"agents.0.id": 1}, "ids 0 and 1"),
+    ({"items": [[0, 0, 5]]}, "hidden item"),
+    ({"step_count": -1}, "step_count"),
+    ({"flame_life.0.0": 2}, "flame_life"),
+])
+def test_malformed_states_raise(changes, match):
+    with pytest.raises(MalformedStateError, match=match):
+        load_records([_edited(**changes)])
+
+
+def test_malformed_bomb_raises():
+    rec = json.loads(json.dumps(_recorded_states()[2]))
+    assert rec["bombs"], "the chosen record should hold a bomb"
+    rec["bombs"][0]["life"] = 0
+    with pytest.raises(MalformedStateError, match="bomb 0 life = 0"):
+        load_records([rec])
+    rec["bombs"][0]["life"] = rec["bomb_life"][rec["bombs"][0]["position"][0]][rec["bombs"][0]["position"][1]]
+    rec["bombs"][0]["moving_direction"] = 7
+    with pytest.raises(MalformedStateError, match="moving_direction = 7"):
+        load_records([rec])
+
+
+def test_forward_model_runs_on_loaded_and_generated_states_alike():
+    """A loaded recorded state steps the same inside a batch of fresh games as alone."""
+    rec = _recorded_states()[4]
+    env = PommermanEnv(num_envs=3, seed=0)
+    alone = load_records([rec])
+    mixed = torch.cat([env.game_state[:1], load_records([rec], bomb_slots=env.game_state["bomb_life"].shape[1]),
+                       env.game_state[1:]], 0)
+    a = torch.tensor([[4, 5]])
+    s1, r1, d1, _ = step(alone, a)
+    s2, r2, d2, _ = step(mixed, torch.cat([torch.zeros(1, 2, dtype=torch.long), a, torch.zeros(2, 2, dtype=torch.long)]))
+    assert to_records(s1)[0] == to_records(s2[1:2])[0] and torch.equal(r1[0], r2[1])
