@@ -176,3 +176,36 @@ def test_no_rl_gradient_reaches_the_encoder():
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in loss.rl_parameters())
     rl_ids = {id(p) for p in loss.rl_parameters()}
     assert rl_ids.isdisjoint(id(p) for p in loss.representation_parameters())
+
+
+def test_scripted_opponent_slot_is_no_learner_and_its_embedding_stays_at_the_origin():
+    pop = Population(2, 4, 3, 6, 2, scripted_opponent=torch.nn.Identity())
+    cond = pop.conditioning
+    cond.repair(torch.tensor([1, 0]))
+    cond.set_embeddings(torch.tensor([[0.1, 0.2], [0.3, 0.4]]))
+    td = cond(TensorDict({}, [4]))
+    assert td["agents", "policy_id"][:, 0].tolist() == [0, 0, 1, 1]
+    assert td["agents", "partner_id"][:, 0].tolist() == [2, 2, 2, 2]  # the scripted opponent's row
+    assert (td["agents", "partner_embedding"][:, 0] == 0).all()
+    assert td["agents", "learner"].tolist() == [[True, False]] * 4
+
+
+def test_ppo_loss_ignores_slots_played_by_a_scripted_opponent():
+    torch.manual_seed(0)
+    envs, steps, obs_dim, num_actions = 4, 5, 3, 6
+    pop = Population(2, envs, obs_dim, num_actions, 0, actor_cells=(8,), critic_cells=(8,), scripted_opponent=torch.nn.Identity())
+    loss = PopulationMAPPOLoss(pop)
+    with torch.no_grad():
+        batch = pop.collection_policy()(_toy_batch(envs, steps, obs_dim, num_actions).exclude(("agents", "policy_id")))
+    agents = TensorDict({"observation": torch.randn(envs, steps, 2, obs_dim), "reward": torch.randn(envs, steps, 2, 1)}, [envs, steps, 2])
+    false = torch.zeros(envs, steps, 1, dtype=torch.bool)
+    batch.set("next", TensorDict({"agents": agents, "done": false, "terminated": false}, [envs, steps]))
+    loss.compute_advantage(batch)
+    first, _ = loss.rl_loss(batch.reshape(-1))
+    scrambled = batch.clone()
+    scrambled["agents", "action"][..., 1] = (scrambled["agents", "action"][..., 1] + 1) % num_actions
+    scrambled["agents", "action_log_prob"][..., 1] = -50.0
+    scrambled["advantage"][..., 1, :] = 1e3
+    scrambled["value_target"][..., 1, :] = -1e3
+    second, _ = loss.rl_loss(scrambled.reshape(-1))
+    torch.testing.assert_close(first, second)

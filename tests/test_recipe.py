@@ -27,10 +27,13 @@ def scalar_steps(run_dir: Path, name: str) -> list[int]:
     return [int(line.split(",")[0]) for line in path.read_text().splitlines() if line]
 
 
-@pytest.mark.parametrize("env", ["overcooked", "pommerman"])
-def test_recipe_runs_end_to_end(tmp_path, env):
+@pytest.mark.parametrize("env, opponent", [("overcooked", "population"), ("pommerman", "population"),
+                                           ("pommerman", "simple_agent")])
+def test_recipe_runs_end_to_end(tmp_path, env, opponent):
     run_dir = tmp_path / env
-    proc = recipe(f"env={env}", *SMALL, "frames=600", f"run_dir={run_dir}")
+    # two test episodes per policy: against SimpleAgent each policy plays slot 0 only
+    proc = recipe(f"env={env}", f"opponent={opponent}", *SMALL, "eval.episodes_per_policy=2", "frames=600",
+                  f"run_dir={run_dir}")
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err[-3000:]
     summary = json.loads((run_dir / "summary.json").read_text())

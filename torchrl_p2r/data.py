@@ -13,7 +13,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 
-from torchrl_p2r.population import POLICY_ID
+from torchrl_p2r.population import LEARNER, POLICY_ID
 
 TRAJ_IDS = ("collector", "traj_ids")
 
@@ -30,11 +30,12 @@ def agent_segments(batch: TensorDictBase, segment_len: int, num_actions: int) ->
         raise KeyError(f"collector batch lacks {TRAJ_IDS}; it is needed to cut segments at episode boundaries")
     traj = batch.get(TRAJ_IDS)[:, None].expand(-1, 2, -1)  # [E, 2, T]
     policy_id = batch.get(POLICY_ID)[:, 0]  # [E, 2]: fixed within a batch
+    learner = batch.get(LEARNER)[:, 0] if LEARNER in batch.keys(True) else torch.ones_like(policy_id, dtype=torch.bool)
     n_seg = steps // segment_len
     features = features.reshape(num_envs, 2, n_seg, segment_len, -1)
     traj = traj.reshape(num_envs, 2, n_seg, segment_len)
     mask = traj == traj[..., :1]
-    return TensorDict(
+    segments = TensorDict(
         {
             "trajectory": features.flatten(0, 2),
             "trajectory_mask": mask.flatten(0, 2),
@@ -42,6 +43,7 @@ def agent_segments(batch: TensorDictBase, segment_len: int, num_actions: int) ->
         },
         batch_size=[num_envs * 2 * n_seg],
     )
+    return segments[learner[:, :, None].expand(-1, -1, n_seg).flatten()]  # a scripted slot is no policy of ours
 
 
 def by_policy(segments: TensorDict, num_policies: int) -> TensorDict:

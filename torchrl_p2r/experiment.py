@@ -43,6 +43,7 @@ PPO_KEYS = (
     ("agents", "action"),
     ("agents", "action_log_prob"),
     ("agents", "state_value"),
+    ("agents", "learner"),
     "advantage",
     "value_target",
 )
@@ -60,6 +61,7 @@ class EnvInfo:
     sparse_reward_key: tuple = ("agents", "sparse_reward")
     shaped_reward_key: tuple | None = ("agents", "shaped_reward")  # None: the env reward is used as is
     cooperative: bool = True  # False: zero-sum, each agent trains on its own reward and is scored by wins
+    scripted_opponent: Callable | None = None  # seed -> a module writing slot 1's action (Pommerman's SimpleAgent)
 
 
 def check_finite(value: torch.Tensor, what: str, iteration: int) -> None:
@@ -183,6 +185,7 @@ class Experiment:
             critic_cells=tuple(cfg.model.critic_cells),
             obs_scale=cfg.model.obs_scale,
             action_spec=probe.full_action_spec_unbatched[probe.action_key],
+            scripted_opponent=env_info.scripted_opponent(seed=cfg.seed) if cfg.opponent == "simple_agent" else None,
         ).to(cfg.device)
         probe.close()
         self.loss = PopulationMAPPOLoss(
@@ -326,8 +329,11 @@ class Experiment:
             per_policy, name = per_policy_mean(team, policies, self.cfg.population), "sparse_return"
         else:
             wins = returns > 0
-            stats["train/sparse_return"] = returns.mean().item()
+            stats["train/sparse_return"] = returns[:, 0].mean().item()  # slot 0 is a learner in either mode
             stats["train/draw_rate"] = (~wins.any(-1)).float().mean().item()
+            if self.cfg.opponent == "simple_agent":  # slot 1 is SimpleAgent, policy ids there mean nothing
+                stats["train/win_rate_vs_simple_agent"] = wins[:, 0].float().mean().item()
+                wins, policies = wins[:, :1], policies[:, :1]
             per_policy, name = per_policy_mean(wins, policies, self.cfg.population), "win_rate"
         for a, value in enumerate(per_policy):
             stats[f"policy/{name}_{a}"] = value
@@ -479,45 +485,42 @@ class Experiment:
         their embeddings and CRPB (written to ``final_embeddings.pt``/``.json``)."""
         cfg, info = self.cfg, self.info
         num_envs = cfg.population * cfg.eval.episodes_per_policy
-        conditioning = self.population.conditioning
-        saved = conditioning.pairing.clone()
-        policy = self.population.collection_policy()
-        conditioning.pairing = conditioning.pairing.new_zeros(num_envs, 2)
+        conditioning = self.population.conditioning.resized(num_envs)
         conditioning.repair(random_derangement(cfg.population, self.generator))
-        try:
-            collector = Collector(
-                self.make_env(num_envs=num_envs, seed=cfg.seed + 999_983),
-                policy,
-                frames_per_batch=num_envs * info.horizon,
-                total_frames=num_envs * info.horizon,
-                device=cfg.device,
-                auto_register_policy_transforms=False,
-            )
-            batch = next(iter(collector)).reshape(num_envs, -1)
-            collector.shutdown()
-        finally:
-            conditioning.pairing = saved
+        collector = Collector(
+            self.make_env(num_envs=num_envs, seed=cfg.seed + 999_983),
+            self.population.collection_policy(conditioning),
+            frames_per_batch=num_envs * info.horizon,
+            total_frames=num_envs * info.horizon,
+            device=cfg.device,
+            auto_register_policy_transforms=False,
+        )
+        batch = next(iter(collector)).reshape(num_envs, -1)
+        collector.shutdown()
         reward = batch.get(("next", *info.sparse_reward_key)).squeeze(-1)  # [E, T, 2]
         first_episode = batch.get(("collector", "traj_ids")) == batch.get(("collector", "traj_ids"))[:, :1]
         returns = (reward * first_episode[..., None]).sum(1)  # [E, 2], each env's first test episode
         if info.cooperative:
             result = {"eval_sparse_return": returns.sum(-1).mean().item()}
+        elif cfg.opponent == "simple_agent":
+            result = {"eval_win_rate_vs_simple_agent": (returns[:, 0] > 0).float().mean().item()}
         else:
             result = {"eval_win_rate": (returns > 0).float().mean().item()}
         if self.loss.encoder is not None:
             segments = by_policy(agent_segments(batch, info.horizon, info.num_actions), cfg.population)
             z = self.loss.embed(segments.transpose(0, 1).to(cfg.device))  # [A, K, d]
-            from torchrl_p2r.metrics import crpb
-
             labels = torch.arange(cfg.population)[:, None].expand(z.shape[:2])
-            value = float(crpb(z.flatten(0, 1).double(), labels.flatten(), c=self.loss.curvature))
+            value = None  # CRPB's intra-policy term needs two test trajectories per policy
+            if z.shape[1] >= 2:
+                from torchrl_p2r.metrics import crpb
+
+                value = float(crpb(z.flatten(0, 1).double(), labels.flatten(), c=self.loss.curvature))
+                result["crpb"] = value
             torch.save({"embedding": z.cpu(), "policy_id": labels, "crpb": value}, self.run_dir / "final_embeddings.pt")
             (self.run_dir / "final_embeddings.json").write_text(
                 json.dumps({"crpb": value, "embedding": z.cpu().tolist(), "policy_id": labels.tolist()})
             )
-            result["crpb"] = value
         return result
-
 
 
 class ConfigError(ValueError):
@@ -638,8 +641,11 @@ def env_setup(cfg: DictConfig) -> tuple[Callable[..., EnvBase], EnvInfo]:
     from envs.pommerman.constants import MAX_STEPS, NUM_ACTIONS
     from envs.pommerman.observations import FEATURIZED_DIM
 
+    from envs.pommerman.simple_agent import SimpleAgent
+
     make = partial(pommerman_env, device=cfg.device)
-    return make, EnvInfo(FEATURIZED_DIM, NUM_ACTIONS, MAX_STEPS, ("agents", "reward"), None, cooperative=False)
+    return make, EnvInfo(FEATURIZED_DIM, NUM_ACTIONS, MAX_STEPS, ("agents", "reward"), None, cooperative=False,
+                         scripted_opponent=partial(SimpleAgent, 1))
 
 
 def build_experiment(cfg: DictConfig, run_dir: Path) -> Experiment:

@@ -27,6 +27,7 @@ AGENTS = "agents"
 POLICY_ID = (AGENTS, "policy_id")
 PARTNER_ID = (AGENTS, "partner_id")
 PARTNER_EMBEDDING = (AGENTS, "partner_embedding")
+LEARNER = (AGENTS, "learner")  # False for a slot played by a scripted opponent: PPO ignores it
 
 
 def route(policy_id: torch.Tensor, num_policies: int) -> tuple[torch.Tensor, torch.Tensor | None, int]:
@@ -187,36 +188,60 @@ def block_assignment(num_envs: int, partner_of: torch.Tensor) -> torch.Tensor:
 
 
 class PartnerConditioning(TensorDictModuleBase):
-    """Writes each agent's policy id, partner id and partner embedding (tangent, detached) for collection.
+    """Writes each agent's policy id, partner id, partner embedding (tangent, detached) and learner flag.
 
-    Holds the current pairing ``[num_envs, 2]`` and the embedding table ``[A, d]`` as buffers, so
-    collector workers receive them with the weights (``update_policy_weights_``).
+    Holds the current pairing and the embedding table ``[A, d]`` as buffers, so collector workers
+    receive them with the weights (``update_policy_weights_``). With ``scripted_opponent`` slot 1 of
+    every env is played by a fixed scripted agent (Pommerman's SimpleAgent): slot 0 is policy ``b`` in
+    block ``b``, its partner is the extra table row ``A`` (kept at the origin: one fixed opponent has
+    nothing to tell apart), and slot 1 is flagged as no learner.
     """
 
-    def __init__(self, num_envs: int, num_policies: int, embedding_dim: int):
+    def __init__(self, num_envs: int, num_policies: int, embedding_dim: int, scripted_opponent: bool = False):
         super().__init__()
         self.in_keys = []
-        self.out_keys = [POLICY_ID, PARTNER_ID, PARTNER_EMBEDDING]
-        self.register_buffer("pairing", block_assignment(num_envs, torch.roll(torch.arange(num_policies), 1)))
-        self.register_buffer("embedding_table", torch.zeros(num_policies, embedding_dim))
+        self.out_keys = [POLICY_ID, PARTNER_ID, PARTNER_EMBEDDING, LEARNER]
+        self.num_policies, self.scripted_opponent = num_policies, scripted_opponent
+        self.register_buffer("pairing", torch.zeros(num_envs, 2, dtype=torch.long))
+        self.register_buffer("partners", torch.zeros(num_envs, 2, dtype=torch.long))
+        self.register_buffer("embedding_table", torch.zeros(num_policies + scripted_opponent, embedding_dim))
+        self.repair(torch.roll(torch.arange(num_policies), 1))
+
+    def resized(self, num_envs: int) -> "PartnerConditioning":
+        """A copy for ``num_envs`` envs with the same embedding table (e.g. for test episodes)."""
+        other = PartnerConditioning(num_envs, self.num_policies, self.embedding_table.shape[1], self.scripted_opponent)
+        other.embedding_table.copy_(self.embedding_table)
+        return other.to(self.embedding_table.device)
 
     def repair(self, partner_of: torch.Tensor) -> None:
-        self.pairing.copy_(block_assignment(self.pairing.shape[0], partner_of))
+        """Pair block ``b`` with policy ``partner_of[b]`` (ignored against a scripted opponent)."""
+        pairing = block_assignment(self.pairing.shape[0], partner_of)
+        if self.scripted_opponent:
+            block = pairing[:, :1]
+            pairing = torch.cat([block, block], -1)  # slot 1's actor output is overwritten by the script
+            partners = torch.cat([torch.full_like(block, self.num_policies), block], -1)
+        else:
+            partners = pairing.flip(-1)
+        self.pairing.copy_(pairing)
+        self.partners.copy_(partners)
 
     def set_embeddings(self, tangent: torch.Tensor) -> None:
+        """The population's embeddings ``[A, d]`` in tangent coordinates."""
         if not torch.isfinite(tangent).all():
-            raise FloatingPointError("non-finite policy embedding; refusing to condition the population on it")
-        self.embedding_table.copy_(tangent.detach())
+            raise NonFiniteError("non-finite policy embedding; refusing to condition the population on it")
+        self.embedding_table[: self.num_policies].copy_(tangent.detach())
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         shape, num_envs = tensordict.batch_size, self.pairing.shape[0]
         if shape[:1] != (num_envs,):
             raise ValueError(f"expected the batch to start with the {num_envs} envs, got batch_size {tuple(shape)}")
-        policy_id = self.pairing.view(num_envs, *[1] * (len(shape) - 1), 2).expand(*shape, 2)
-        partner_id = policy_id.flip(-1)
-        tensordict.set(POLICY_ID, policy_id.clone())
-        tensordict.set(PARTNER_ID, partner_id.clone())
+        view = (num_envs, *[1] * (len(shape) - 1), 2)
+        partner_id = self.partners.view(view).expand(*shape, 2).clone()
+        learner = torch.tensor([True, not self.scripted_opponent], device=self.pairing.device)
+        tensordict.set(POLICY_ID, self.pairing.view(view).expand(*shape, 2).clone())
+        tensordict.set(PARTNER_ID, partner_id)
         tensordict.set(PARTNER_EMBEDDING, self.embedding_table[partner_id])
+        tensordict.set(LEARNER, learner.expand(*shape, 2).clone())
         return tensordict
 
 
@@ -225,7 +250,8 @@ class Population(nn.Module):
 
     ``actor`` (a ``ProbabilisticActor``) and ``critic`` read the recorded ``policy_id`` and
     ``partner_embedding`` keys, so PPO recomputes exactly what was collected; ``collection_policy``
-    puts ``conditioning`` in front to write those keys from the live pairing and table.
+    puts ``conditioning`` in front to write those keys from the live pairing and table, and a
+    ``scripted_opponent`` module (writing slot 1's action) behind.
     """
 
     def __init__(
@@ -239,13 +265,15 @@ class Population(nn.Module):
         critic_cells=(64, 64),
         obs_scale: float = 1.0,
         action_spec=None,
+        scripted_opponent: nn.Module | None = None,
     ):
         super().__init__()
         if num_policies < 2:
             raise ValueError(f"population size must be at least 2, got {num_policies}")
         self.num_policies = num_policies
         obs_key = (AGENTS, "observation")
-        self.conditioning = PartnerConditioning(num_envs, num_policies, embedding_dim)
+        self.conditioning = PartnerConditioning(num_envs, num_policies, embedding_dim, scripted_opponent is not None)
+        self.scripted_opponent = scripted_opponent
         actor_module = TensorDictModule(
             PopulationActor(num_policies, observation_dim, embedding_dim, num_actions, actor_cells, obs_scale),
             in_keys=[obs_key, PARTNER_EMBEDDING, POLICY_ID],
@@ -265,5 +293,9 @@ class Population(nn.Module):
             out_keys=[(AGENTS, "state_value")],
         )
 
-    def collection_policy(self) -> TensorDictSequential:
-        return TensorDictSequential(self.conditioning, self.actor)
+    def collection_policy(self, conditioning: PartnerConditioning | None = None) -> TensorDictSequential:
+        """Conditioning (``self.conditioning`` by default), the actor, then any scripted opponent in slot 1."""
+        modules = [conditioning if conditioning is not None else self.conditioning, self.actor]
+        if self.scripted_opponent is not None:
+            modules.append(self.scripted_opponent)
+        return TensorDictSequential(*modules)

@@ -26,9 +26,9 @@ model:
   critic_cells: [64, 64]
   obs_scale: 0.25          # featurized Overcooked features are small integers; this keeps inputs O(1)
 ppo:
-  lr: 1.0e-3
+  lr: 2.5e-3
   epochs: 4
-  minibatches: 4
+  minibatches: 8
   clip_epsilon: 0.2
   entropy_coeff: 0.01
   critic_coeff: 0.5

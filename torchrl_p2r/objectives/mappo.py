@@ -16,7 +16,7 @@ from torchrl.objectives import ValueEstimators
 from torchrl.objectives.multiagent import MAPPOLoss
 
 from torchrl_p2r import geometry
-from torchrl_p2r.population import PARTNER_EMBEDDING, POLICY_ID, Population
+from torchrl_p2r.population import LEARNER, PARTNER_EMBEDDING, POLICY_ID, Population
 
 
 def total_loss(losses: TensorDictBase) -> torch.Tensor:
@@ -58,8 +58,9 @@ class PopulationMAPPOLoss(nn.Module):
             clip_epsilon=clip_epsilon,
             entropy_coeff=entropy_coeff,
             critic_coeff=critic_coeff,
-            normalize_advantage=True,
+            normalize_advantage=False,  # done per policy over the whole batch in compute_advantage
         )
+        self.rl.loss_mask_key = LEARNER  # slots played by a scripted opponent take no part in the loss
         self.rl.set_keys(
             reward=("agents", "reward"),
             action=("agents", "action"),
@@ -90,7 +91,18 @@ class PopulationMAPPOLoss(nn.Module):
         self.rl.value_estimator(
             batch, params=self.rl.critic_network_params, target_params=self.rl.target_critic_network_params
         )
+        batch.set("advantage", self.normalize_per_policy(batch.get("advantage"), batch.get(POLICY_ID), batch.get(LEARNER)))
         return batch
+
+    def normalize_per_policy(self, advantage: torch.Tensor, policy_id: torch.Tensor, learner: torch.Tensor) -> torch.Tensor:
+        """Standardise ``advantage [..., 2, 1]`` over each policy's learner rows."""
+        num_policies = self.population.num_policies
+        group = torch.where(learner, policy_id, num_policies).flatten()  # non-learners into a spare group
+        adv = advantage.squeeze(-1).flatten()
+        count = torch.bincount(group, minlength=num_policies + 1).clamp_min(1).to(adv.dtype)
+        mean = torch.zeros_like(count).index_add_(0, group, adv) / count
+        var = torch.zeros_like(count).index_add_(0, group, (adv - mean[group]) ** 2) / count
+        return ((adv - mean[group]) / (var[group].sqrt() + 1e-8)).reshape(advantage.shape)
 
     def rl_loss(self, minibatch: TensorDictBase) -> tuple[torch.Tensor, TensorDictBase]:
         losses = self.rl(minibatch)

@@ -1,0 +1,90 @@
+"""Learning effect of P2R: P2R-conditioned vs unconditioned MAPPO (``encoder=none``), same frames and seeds.
+
+    python benchmarks/learning_effect.py                       # cramped_room, seeds 0 1, 1.0M frames each
+    python benchmarks/learning_effect.py --layout forced_coordination --seeds 0 1 2 --frames 3072000
+
+Every run is the recipe's loop (``torchrl_p2r.experiment``) with the recipe's defaults plus the options
+below. The table gives, per encoder, the mean and spread (sample std) over seeds of the final training
+sparse return (mean of the last tenth of iterations), the sparse return of held-out test episodes, and
+the CRPB (eq. 15) of those test episodes' embeddings (P2R only), plus the wall time of each run.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import statistics
+import time
+from pathlib import Path
+
+from omegaconf import OmegaConf
+
+from torchrl_p2r.experiment import build_experiment
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "recipes" / "config" / "mappo_p2r.yaml"
+
+
+def config(**overrides):
+    cfg = OmegaConf.load(CONFIG)
+    for key in ("defaults", "hydra"):
+        cfg.pop(key)
+    cfg.merge_with(OmegaConf.from_dotlist([f"{k}={v}" for k, v in overrides.items()]))
+    return cfg
+
+
+def spread(values: list[float], digits: int = 1) -> str:
+    if not values:
+        return "-"
+    mean = statistics.fmean(values)
+    std = statistics.stdev(values) if len(values) > 1 else 0.0
+    return f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--layout", default="cramped_room")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    parser.add_argument("--frames", type=int, default=1_024_000)
+    parser.add_argument("--shaping-frames", type=int, default=None, help="default: two thirds of --frames")
+    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "learning_effect")
+    parser.add_argument("--override", nargs="*", default=[], help="extra recipe options, key=value")
+    args = parser.parse_args()
+    shaping = args.shaping_frames if args.shaping_frames is not None else args.frames * 2 // 3
+    extra = dict(item.split("=", 1) for item in args.override)
+    rows = {}
+    for encoder in ("p2r", "none"):
+        for seed in args.seeds:
+            run_dir = args.out / f"{args.layout}-{encoder}-seed{seed}"
+            shutil.rmtree(run_dir, ignore_errors=True)
+            cfg = config(layout=args.layout, encoder=encoder, seed=seed, frames=args.frames,
+                         **{"shaping.horizon_frames": shaping}, **extra)
+            start = time.perf_counter()
+            summary = build_experiment(cfg, run_dir).run()
+            summary["wall_s"] = time.perf_counter() - start
+            rows.setdefault(encoder, []).append(summary)
+            print(f"{encoder} seed {seed}: {json.dumps(summary)}", flush=True)
+
+    lines = [
+        f"Learning effect on {args.layout}: {args.frames} frames per run, seeds {args.seeds}, population "
+        f"{config().population}, shaping annealed over {shaping} frames",
+        "",
+        "| encoder | final train sparse return | held-out test sparse return | CRPB (test episodes) | wall s per run |",
+        "|---|---|---|---|---|",
+    ]
+    for encoder, runs in rows.items():
+        crpb = [r["crpb"] for r in runs if "crpb" in r]
+        lines.append(
+            f"| {encoder} | {spread([r.get('final_sparse_return', 0.0) for r in runs])} "
+            f"| {spread([r['eval_sparse_return'] for r in runs])} "
+            f"| {spread(crpb, 3)} "
+            f"| {statistics.median(r['wall_s'] for r in runs):.0f} |"
+        )
+    table = "\n".join(lines)
+    print("\n" + table)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "table.md").write_text(table + "\n")
+
+
+if __name__ == "__main__":
+    main()
