@@ -9,7 +9,7 @@ from torchrl.envs import EnvBase
 from . import constants as C
 from .board_generator import generate_boards
 from .forward_model import step as forward_step
-from .observations import FEATURIZED_DIM, PLANES, SCALARS, STATE_DIM, featurized, global_state, planes
+from .observations import FEATURIZED_DIM, PLANES, SCALARS, SHARED_DIM, STATE_DIM, featurized, global_state, planes
 from .state import DEFAULT_BOMB_SLOTS, initial_state
 
 OBSERVATION_KINDS = ("featurized", "planes")
@@ -61,15 +61,20 @@ class PommermanEnv(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         self.rng.manual_seed(int(torch.seed() if seed is None else seed))
 
-    def _observe(self, state) -> TensorDict:
+    def _observations(self, state) -> tuple[dict, torch.Tensor]:
+        """(the ("agents", ...) tensors, the critic state) of every game in ``state``."""
+        critic_state = global_state(state, self.max_steps)
+        shared = critic_state[:, :SHARED_DIM]  # the planes both agents see, computed once
         if self.observation == "featurized":
-            agents = {"observation": featurized(state, self.max_steps)}
+            agents = {"observation": featurized(state, self.max_steps, shared)}
         else:
-            grid, scalars = planes(state, self.max_steps)
+            grid, scalars = planes(state, self.max_steps, shared)
             agents = {"observation": grid, "scalars": scalars}
-        agents = TensorDict(agents, (*self.batch_size, C.NUM_AGENTS), device=self.device)
-        return TensorDict({"agents": agents, "state": global_state(state, self.max_steps)}, self.batch_size,
-                          device=self.device)
+        return agents, critic_state
+
+    def _wrap(self, agents: dict, critic_state: torch.Tensor) -> TensorDict:
+        group = TensorDict(agents, (*self.batch_size, C.NUM_AGENTS), device=self.device)
+        return TensorDict({"agents": group, "state": critic_state}, self.batch_size, device=self.device)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDict:
         if tensordict is not None and "_reset" in tensordict.keys():
@@ -77,14 +82,25 @@ class PommermanEnv(EnvBase):
         else:
             where = torch.ones(self.batch_size, dtype=torch.bool, device=self.device)
         idx = where.nonzero(as_tuple=True)[0]
-        if len(idx):
-            board, items = generate_boards(len(idx), self.rng, self.device)
-            fresh = initial_state(board, items, self.game_state["bomb_life"].shape[1])
+        board, items = generate_boards(len(idx), self.rng, self.device)
+        fresh = initial_state(board, items, self.game_state["bomb_life"].shape[1])
+        agents, critic_state = self._observations(fresh)
+        if len(idx) == self.num_envs:
+            self.game_state = fresh
+        else:
+            # EnvBase.reset keeps the rows that are not reset, so only the fresh games are observed
             self.game_state[idx] = fresh
-        out = self._observe(self.game_state)
+            agents = {k: self._scatter_rows(v, idx) for k, v in agents.items()}
+            critic_state = self._scatter_rows(critic_state, idx)
+        out = self._wrap(agents, critic_state)
         false = torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=self.device)
         out.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})
         return out
+
+    def _scatter_rows(self, rows: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        full = rows.new_empty((self.num_envs, *rows.shape[1:]))
+        full[idx] = rows
+        return full
 
     def _check_action(self, action: torch.Tensor) -> torch.Tensor:
         expected = (*self.batch_size, C.NUM_AGENTS)
@@ -102,7 +118,7 @@ class PommermanEnv(EnvBase):
         action = self._check_action(tensordict.get(("agents", "action")))
         state, rewards, done, _ = forward_step(self.game_state, action, self.max_steps)
         self.game_state = state
-        out = self._observe(state)
+        out = self._wrap(*self._observations(state))
         terminated = (state["alive"].long().sum(1) <= 1)[:, None]
         out["agents", "reward"] = rewards.to(torch.float32)[..., None]
         out["done"] = done[:, None]

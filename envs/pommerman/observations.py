@@ -23,51 +23,59 @@ _SCALE = {"bomb_life": 10.0, "bomb_blast_strength": 10.0, "bomb_moving_direction
           "ammo": 10.0, "blast_strength": 10.0}
 _SHARED = len(BOARD_PLANES) + len(MAP_PLANES)
 _N = C.NUM_CELLS
+SHARED_DIM = _SHARED * _N
 FEATURIZED_DIM = len(PLANES) * _N + len(SCALARS)
 STATE_DIM = (_SHARED + 2) * _N + 4 * C.NUM_AGENTS + 1
 
 
 def bomb_maps(state) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The observation's bomb_life, bomb_blast_strength, bomb_moving_direction maps, [E,64] each."""
+    maps = _bomb_maps(state)
+    return maps[..., 0], maps[..., 1], maps[..., 2]
+
+
+def _bomb_maps(state) -> torch.Tensor:
+    """[E,64,3]: bomb life, blast strength and moving direction per cell."""
     E = state.batch_size[0]
-    valid = state["bomb_life"] > 0
-    index = torch.where(valid, state["bomb_pos"], C.NUM_CELLS)
-    out = []
-    for key in ("bomb_life", "bomb_blast", "bomb_dir"):
-        grid = torch.zeros(E, _N + 1, dtype=torch.long, device=index.device)
-        out.append(grid.scatter_(1, index, state[key])[:, :_N])
-    return tuple(out)
+    index = torch.where(state["bomb_life"] > 0, state["bomb_pos"], C.NUM_CELLS)
+    values = torch.stack([state["bomb_life"], state["bomb_blast"], state["bomb_dir"]], -1)
+    grid = torch.zeros(E, _N + 1, 3, dtype=values.dtype, device=values.device)
+    return grid.scatter_(1, index[..., None].expand_as(values), values)[:, :_N]
 
 
-def _shared_planes(state, out: torch.Tensor) -> None:
-    """Write the 12 shared planes into out [E, 12, 64]."""
-    board = state["board"]
-    values = torch.tensor(BOARD_PLANE_VALUES, device=board.device)
-    torch.eq(board[:, None, :], values[None, :, None], out=out[:, :len(BOARD_PLANES)])
-    life, blast, direction = bomb_maps(state)
+def shared_features(state, out: torch.Tensor | None = None) -> torch.Tensor:
+    """[E, 12*64] float32, plane-major: the 8 board one-hot planes, then the four maps, scaled.
+    Written plane by plane into ``out`` (any [E, 768] float32 view) to keep the number of passes small."""
+    E, dev = state.batch_size[0], state.device
+    out = torch.empty(E, _SHARED * _N, dtype=torch.float32, device=dev) if out is None else out
+    grid = out.view(E, _SHARED, _N)
+    board = state["board"].to(torch.int8)  # narrow copy: eight comparisons read it
+    for k, value in enumerate(BOARD_PLANE_VALUES):
+        torch.eq(board, value, out=grid[:, k])
     k = len(BOARD_PLANES)
-    for i, (grid, name) in enumerate(((life, "bomb_life"), (blast, "bomb_blast_strength"),
-                                      (direction, "bomb_moving_direction"), (state["flame_max"], "flame_life"))):
-        torch.div(grid, _SCALE[name], out=out[:, k + i])
+    bombs = grid[:, k:k + 3]
+    bombs.zero_()
+    valid = state["bomb_life"] > 0
+    env_i, slot_j = valid.nonzero(as_tuple=True)
+    cell = state["bomb_pos"][env_i, slot_j]
+    for i, (key, name) in enumerate((("bomb_life", "bomb_life"), ("bomb_blast", "bomb_blast_strength"),
+                                     ("bomb_dir", "bomb_moving_direction"))):
+        bombs[env_i, i, cell] = state[key][env_i, slot_j] / _SCALE[name]
+    torch.div(state["flame_max"], _SCALE["flame_life"], out=grid[:, k + 3])
+    return out
 
 
-def _position_planes(state) -> tuple[torch.Tensor, torch.Tensor]:
-    """(each agent's own cell [E,2,64], each agent as drawn on the board [E,2,64])."""
-    cells = torch.arange(_N, device=state.device)
-    own = state["agent_pos"][:, :, None] == cells
-    return own, own & state["alive"][:, :, None]
-
-
-def featurized(state, max_steps: int = C.MAX_STEPS) -> torch.Tensor:
+def featurized(state, max_steps: int = C.MAX_STEPS, shared: torch.Tensor | None = None) -> torch.Tensor:
     """[E, 2, FEATURIZED_DIM] float32: the 14 planes flattened, then ammo, blast strength, can_kick, step."""
     E = state.batch_size[0]
+    shared = shared_features(state) if shared is None else shared
     out = torch.empty(E, C.NUM_AGENTS, FEATURIZED_DIM, dtype=torch.float32, device=state.device)
-    planes = out[:, 0, :_SHARED * _N].view(E, _SHARED, _N)
-    _shared_planes(state, planes)
-    out[:, 1, :_SHARED * _N] = out[:, 0, :_SHARED * _N]
-    own, drawn = _position_planes(state)
-    out[:, :, _SHARED * _N:(_SHARED + 1) * _N] = own
-    out[:, :, (_SHARED + 1) * _N:(_SHARED + 2) * _N] = drawn.flip(1)
+    out[:, :, :_SHARED * _N] = shared[:, None]
+    positions = out[:, :, _SHARED * _N:(_SHARED + 2) * _N]
+    positions.zero_()
+    pos, alive = state["agent_pos"], state["alive"]
+    positions.scatter_(2, pos[..., None], 1.0)  # own cell
+    positions.scatter_(2, pos.flip(1)[..., None] + _N, alive.flip(1)[..., None].float())  # enemy, while alive
     tail = out[:, :, (_SHARED + 2) * _N:]
     tail[..., 0] = state["ammo"] / _SCALE["ammo"]
     tail[..., 1] = state["blast"] / _SCALE["blast_strength"]
@@ -76,21 +84,25 @@ def featurized(state, max_steps: int = C.MAX_STEPS) -> torch.Tensor:
     return out
 
 
-def planes(state, max_steps: int = C.MAX_STEPS) -> tuple[torch.Tensor, torch.Tensor]:
+def planes(state, max_steps: int = C.MAX_STEPS, shared: torch.Tensor | None = None):
     """The grid view: (planes [E, 2, 14, 8, 8], scalars [E, 2, 4]), the same numbers as ``featurized``."""
-    flat = featurized(state, max_steps)
+    flat = featurized(state, max_steps, shared)
     E = flat.shape[0]
     grid = flat[..., :len(PLANES) * _N].reshape(E, C.NUM_AGENTS, len(PLANES), C.BOARD_SIZE, C.BOARD_SIZE)
     return grid, flat[..., len(PLANES) * _N:]
 
 
-def global_state(state, max_steps: int = C.MAX_STEPS) -> torch.Tensor:
+def global_state(state, max_steps: int = C.MAX_STEPS, shared: torch.Tensor | None = None) -> torch.Tensor:
     """[E, STATE_DIM] float32 for a centralised critic."""
     E = state.batch_size[0]
     out = torch.empty(E, STATE_DIM, dtype=torch.float32, device=state.device)
-    _shared_planes(state, out[:, :_SHARED * _N].view(E, _SHARED, _N))
-    own, _ = _position_planes(state)
-    out[:, _SHARED * _N:(_SHARED + 2) * _N] = own.flatten(1)
+    if shared is None:
+        shared_features(state, out[:, :_SHARED * _N])
+    else:
+        out[:, :_SHARED * _N] = shared
+    positions = out[:, _SHARED * _N:(_SHARED + 2) * _N].view(E, 2, _N)
+    positions.zero_()
+    positions.scatter_(2, state["agent_pos"][..., None], 1.0)
     tail = out[:, (_SHARED + 2) * _N:]
     for i, (key, scale) in enumerate((("ammo", 10.0), ("blast", 10.0), ("can_kick", 1.0), ("alive", 1.0))):
         tail[:, i * 2:(i + 1) * 2] = state[key] / scale

@@ -1,12 +1,12 @@
 """The batched game state: one TensorDict of batch [E] with every game's board, agents, bombs, flames and hidden items.
 
 Layout (cells are flat ``row * 8 + col``; spec §3):
-  board       [E,64]  Item values as the reference shows them after a step (agents and bombs drawn)
+  board       [E,64]  int8 Item values as the reference shows them after a step (agents and bombs drawn)
   flame_max   [E,64]  observed flame life (internal + 1, 0 = no flame) of the newest flame on the cell
   flame_min   [E,64]  observed life of the oldest flame on the cell; when it dies a hidden item there is popped
   items       [E,64]  hidden power-up under wood or under live flames (0 = none)
   agent_pos   [E,2]   flat cell; alive, can_kick [E,2] bool; ammo, blast [E,2]
-  bomb_*      [E,K]   K bomb slots; bomb_life 0 marks an empty slot; bomb_seq is the creation order
+  bomb_*      [E,K]   K bomb slots (positions int64 for indexing, the rest int16); bomb_life 0 marks an empty slot; bomb_seq is the creation order
   next_seq    [E]     creation number of the next bomb; step_count [E]
 Bombs keep their creation number instead of a list position: the batched step resolves collisions as order-free
 fixed points, and the number restores the reference's list order when a state is written out.
@@ -32,12 +32,16 @@ def empty_state(num_envs: int, bomb_slots: int = DEFAULT_BOMB_SLOTS, device="cpu
     def z(*shape, dtype=torch.long):
         return torch.zeros(*shape, dtype=dtype, device=device)
 
+    small = torch.int8  # cell values and flame lives fit a byte; narrow grids make the step's passes cheap
     return TensorDict(
-        board=z(E, N), flame_max=z(E, N), flame_min=z(E, N), items=z(E, N),
+        board=z(E, N, dtype=small), flame_max=z(E, N, dtype=small), flame_min=z(E, N, dtype=small),
+        items=z(E, N, dtype=small),
         agent_pos=z(E, 2), alive=z(E, 2, dtype=torch.bool), ammo=z(E, 2), blast=z(E, 2),
         can_kick=z(E, 2, dtype=torch.bool),
         bomb_pos=torch.full((E, K), C.OFF_BOARD, dtype=torch.long, device=device),
-        bomb_life=z(E, K), bomb_blast=z(E, K), bomb_dir=z(E, K), bomb_owner=z(E, K), bomb_seq=z(E, K),
+        bomb_life=z(E, K, dtype=torch.int16), bomb_blast=z(E, K, dtype=torch.int16),
+        bomb_dir=z(E, K, dtype=torch.int16), bomb_owner=z(E, K, dtype=torch.int16),
+        bomb_seq=z(E, K, dtype=torch.int16),
         next_seq=z(E), step_count=z(E),
         batch_size=[E], device=device,
     )
@@ -195,8 +199,8 @@ def initial_state(board: torch.Tensor, items: torch.Tensor, bomb_slots: int = DE
     """Fresh games on generated boards (board [N,64] with the agents drawn, hidden items [N,64]): spec §1 starts."""
     N = board.shape[0]
     state = empty_state(N, bomb_slots, device=board.device)
-    state["board"] = board
-    state["items"] = items
+    state["board"] = board.to(torch.int8)
+    state["items"] = items.to(torch.int8)
     state["agent_pos"] = torch.tensor([r * C.BOARD_SIZE + c for r, c in C.START_POSITIONS],
                                       device=board.device).expand(N, 2).clone()
     state["alive"].fill_(True)
