@@ -102,6 +102,8 @@ def ensure_reference_venv() -> Path:
 
 
 def reference_rows(batches, quick: bool, layout: str):
+    """The reference steps its games one at a time, so its rate hardly depends on the batch; building thousands of
+    reference games (each loads its planner) takes minutes, hence ``--reference-batches`` defaults to 1 and 64."""
     python = ensure_reference_venv()
     rows = []
     seconds, repeats = (2.0, 1) if quick else (5.0, 3)
@@ -148,6 +150,8 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true", help="one window per figure, shorter reference runs")
     parser.add_argument("--layout", default="cramped_room")
     parser.add_argument("--no-reference", action="store_true", help="skip the reference implementation")
+    parser.add_argument("--reference-batches", type=int, nargs="+", default=[1, 64],
+                        help="batch sizes for the reference rows (default: 1 64)")
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     args = parser.parse_args(argv)
     if args.threads:
@@ -157,7 +161,7 @@ def main(argv=None):
     rows = []
     if args.env in ("overcooked", "all"):
         if not args.no_reference:
-            rows += reference_rows(BATCHES, args.quick, args.layout)
+            rows += reference_rows(args.reference_batches, args.quick, args.layout)
         rows += overcooked_rows(BATCHES, args.quick, args.layout)
     if args.env in ("pommerman", "all"):
         rows += pommerman_rows(BATCHES, args.quick)

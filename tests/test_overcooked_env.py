@@ -6,6 +6,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import Compose, InitTracker, RewardSum, StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from envs.overcooked import PAPER_LAYOUTS, LinearShapingSchedule, OvercookedEnv
@@ -127,6 +128,15 @@ def test_collector_with_a_random_policy_runs_10k_frames_into_a_replay_buffer():
     sample = rb.sample()
     assert sample["agents", "observation"].shape == (256, 2, 96)
     assert sample["next", "agents", "reward"].shape == (256, 2, 1)
+
+
+def test_torchrl_transforms_take_the_env_as_is():
+    env = TransformedEnv(OvercookedEnv("cramped_room", num_envs=4, horizon=20),
+                         Compose(StepCounter(), InitTracker(), RewardSum(in_keys=[("agents", "sparse_reward")])))
+    check_env_specs(env)
+    roll = env.rollout(45, break_when_any_done=False)
+    assert roll["next", "step_count"][0, :, 0].tolist() == [t % 20 + 1 for t in range(45)]
+    assert roll["next", "agents", "episode_sparse_reward"].shape == (4, 45, 2, 1)
 
 
 def test_deterministic_given_the_actions():

@@ -3,15 +3,16 @@
 featurized: [E, 2, 96] float32, ``featurize_state`` of the reference.
 lossless: [E, 2, 26, H, W] float32; entry [e, k, c, y, x] equals the reference's ``lossless_state_encoding`` array
 of player k at [x, y, c] (the reference is x-major (W, H, C); here channels come first, as torch's convolutions expect).
-global state: [E, S] with S = 92 + 4 + 3 * counters + 1: both players' 46-entry blocks, both positions (x, y),
-one-hot counter contents (onion, dish, soup per counter cell, row-major) and the elapsed fraction of the horizon.
+global state: [E, S] with S = 96 + 3 * counters + 1: player 0's featurized vector (both players' blocks and
+positions), one-hot counter contents (onion, dish, soup per counter cell, row-major) and the elapsed fraction of
+the horizon.
 """
 from __future__ import annotations
 
 import torch
 
 from .state import OvercookedState
-from .tables import DISH, FEATURE_BLOCK, LOSSLESS_CHANNELS, ONION, SOUP, SOUP_ONIONS, LayoutTables, lookup
+from .tables import DISH, FEATURIZED_SIZE, LOSSLESS_CHANNELS, ONION, SOUP, SOUP_ONIONS, LayoutTables, lookup
 
 URGENCY_STEPS = 40
 _OTHER = torch.tensor([1, 0])
@@ -20,24 +21,11 @@ _OBJECT_ONE_HOT = torch.tensor([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dty
 
 
 def global_state_size(tables: LayoutTables) -> int:
-    return 2 * FEATURE_BLOCK + 4 + 3 * len(tables.layout.counter_cells) + 1
-
-
-def player_blocks(state: OvercookedState, tables: LayoutTables) -> torch.Tensor:
-    """The 46-entry block of each player [E, 2, 46]."""
-    E = state.pos.shape[0]
-    node = state.pos * 4 + state.ori
-    block = lookup(tables.block, node * 4 + state.held)  # all but the pots' contents, held object included
-    pots = lookup(tables.pot_features, state.pots)  # [E, P + 1, 7]; the scratch column reads "no pot" (zeros)
-    slots = lookup(tables.pot_slot, node).reshape(E, 4, 1).expand(E, 4, 7)
-    per_slot = pots.gather(1, slots).reshape(E, 2, 2, 7)
-    block[:, :, 23:30] = per_slot[:, :, 0]
-    block[:, :, 33:40] = per_slot[:, :, 1]
-    return block
+    return FEATURIZED_SIZE + 3 * len(tables.layout.counter_cells) + 1
 
 
 class Featurizer:
-    """Builds the featurized observations and the global state of a batch together (they share the blocks)."""
+    """Builds the featurized observations and the global state of a batch together."""
 
     def __init__(self, tables: LayoutTables, horizon: int):
         self.tables, self.horizon = tables, horizon
@@ -45,14 +33,26 @@ class Featurizer:
         self.one_hot = _OBJECT_ONE_HOT.to(tables.device)
 
     def __call__(self, state: OvercookedState, with_observation: bool = True):
-        """(featurized [E, 2, 96] or None, global state [E, S])."""
+        """(featurized [E, 2, 96], global state [E, S]); with_observation=False returns None for the first."""
+        t = self.tables
         E = state.pos.shape[0]
-        blocks = player_blocks(state, self.tables)
-        xy = lookup(self.tables.cell_xy, state.pos)  # [E, 2, 2]
-        obs = torch.cat([blocks, blocks.flip(1), xy.flip(1) - xy, xy], 2) if with_observation else None
-        contents = lookup(self.one_hot, state.objects.index_select(1, self.tables.counter_cells)).reshape(E, -1)
+        floor = lookup(t.floor_index, state.pos)  # [E, 2]
+        node = floor * 4 + state.ori
+        code = node * 4 + state.held
+        first = code * 3 + lookup(t.north_south, state.ori).flip(1)
+        second = t.second_half_offset + code.flip(1) * t.num_floor + floor
+        obs = lookup(t.halves, torch.stack([first, second], -1)).view(E, 2, FEATURIZED_SIZE)
+        # The pots' contents: slot k of player i's block sits at 23 + 10k, of the other's block at 69 + 10k.
+        pots = lookup(t.pot_features, state.pots)  # [E, P + 1, 7]; the scratch column reads "no pot" (zeros)
+        slots = lookup(t.pot_slot, node).reshape(E, 4, 1).expand(E, 4, 7)
+        per_slot = pots.gather(1, slots).reshape(E, 2, 2, 7)
+        other = per_slot.flip(1)
+        for k in range(2):
+            obs[:, :, 23 + 10 * k:30 + 10 * k] = per_slot[:, :, k]
+            obs[:, :, 69 + 10 * k:76 + 10 * k] = other[:, :, k]
+        contents = lookup(self.one_hot, state.objects.index_select(1, t.counter_cells)).reshape(E, -1)
         elapsed = state.timestep.float()[:, None] / self.horizon
-        return obs, torch.cat([blocks.reshape(E, -1), xy.reshape(E, 4), contents, elapsed], 1)
+        return (obs if with_observation else None), torch.cat([obs[:, 0], contents, elapsed], 1)
 
 
 def featurized(state: OvercookedState, tables: LayoutTables, horizon: int = 400) -> torch.Tensor:

@@ -44,10 +44,3 @@ class OvercookedState:
 
     def clone(self) -> "OvercookedState":
         return OvercookedState(**{f.name: getattr(self, f.name).clone() for f in fields(self)})
-
-    def index(self, idx) -> "OvercookedState":
-        return OvercookedState(**{f.name: getattr(self, f.name)[idx] for f in fields(self)})
-
-    @classmethod
-    def stack(cls, states: list["OvercookedState"]) -> "OvercookedState":
-        return cls(**{f.name: torch.cat([getattr(s, f.name) for s in states]) for f in fields(cls)})

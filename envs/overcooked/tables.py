@@ -162,11 +162,12 @@ class LayoutTables:
                         best, best_cost = t, dist[node][g]
             return best
 
-        # Static part of the 46-entry block, per (cell, orientation, held object).
+        # Static part of the 46-entry block, per player code = (floor index * 4 + orientation) * 4 + held object.
         onion_d, dish_d, serving = (layout.cells_of(k) for k in (ONION_DISPENSER, DISH_DISPENSER, SERVING))
-        block = torch.zeros(N, 4, 4, FEATURE_BLOCK)
-        pot_slot = torch.full((N, 4, 2), self.num_pots, dtype=torch.long)  # num_pots means "no such pot"
-        for c in floor:
+        F = len(floor)
+        block = torch.zeros(F, 4, 4, FEATURE_BLOCK)
+        pot_slot = torch.full((F, 4, 2), self.num_pots, dtype=torch.long)  # num_pots means "no such pot"
+        for f, c in enumerate(floor):
             x, y = layout.xy(c)
             walls = [0 if terrain[neighbour(c, d)] == FLOOR else 1 for d in range(4)]
             for o in range(4):
@@ -184,7 +185,7 @@ class LayoutTables:
                     if t is None:
                         continue
                     remaining.remove(t)
-                    pot_slot[c, o, slot] = self.pot_cells_list.index(t)
+                    pot_slot[f, o, slot] = self.pot_cells_list.index(t)
                     tx, ty = layout.xy(t)
                     base = 22 + 10 * slot
                     row[base] = 1
@@ -198,7 +199,19 @@ class LayoutTables:
                         r[5], r[14], r[15], r[16] = 1, 0, 0, SOUP_ONIONS
                     elif held == DISH:
                         r[6], r[12], r[13] = 1, 0, 0
-                    block[c, o, held] = r
+                    block[f, o, held] = r
+        block = block.reshape(F * 16, FEATURE_BLOCK)
+
+        # The featurized vector of player i, [block_i, block_j, pos_j - pos_i, pos_i], is two 48-entry halves:
+        # first = block_i + block_j[0:2] (j's north/south flags), second = block_j[2:] + pos_j - pos_i + pos_i.
+        # Both come from small tables, so one row lookup per half builds the whole observation.
+        xy = torch.tensor([layout.xy(c) for c in floor], dtype=torch.float32)
+        north_south = torch.tensor([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])  # j faces N, S, or E/W
+        first = torch.cat([block[:, None].expand(-1, 3, -1), north_south.expand(F * 16, 3, 2)], 2).reshape(-1, 48)
+        f_j = torch.arange(F * 16) // 16
+        second = torch.cat([block[:, None, 2:].expand(-1, F, -1), (xy[f_j][:, None] - xy[None]),
+                            xy[None].expand(F * 16, F, 2)], 2).reshape(-1, 48)
+        halves = torch.cat([first, second])
 
         # Pot entries +1..+7 of a pot block, and the pot's lossless channels 16, 18, 20, 21, per pot code.
         pot_features = torch.zeros(NUM_POT_CODES + 1, 7)  # the row NO_POT stays zero
@@ -234,8 +247,15 @@ class LayoutTables:
         self.pot_of_cell = torch.tensor(pot_of_cell, dtype=torch.long, device=dev)
         self.pot_cells = torch.tensor(self.pot_cells_list, dtype=torch.long, device=dev)
         self.counter_cells = torch.tensor(layout.counter_cells, dtype=torch.long, device=dev)
-        self.block = block.reshape(N * 16, FEATURE_BLOCK).to(dev)  # index (cell * 4 + ori) * 4 + held
-        self.pot_slot = pot_slot.reshape(N * 4, 2).to(dev)  # index cell * 4 + ori
+        self.num_floor = F
+        floor_index = [-1] * N
+        for f, c in enumerate(floor):
+            floor_index[c] = f
+        self.floor_index = torch.tensor(floor_index, dtype=torch.long, device=dev)
+        self.halves = halves.to(dev)  # first halves at code * 3 + (N, S or E/W of j); second at SECOND + code_j * F + f_i
+        self.second_half_offset = F * 16 * 3
+        self.north_south = torch.tensor([0, 1, 2, 2], dtype=torch.long, device=dev)  # orientation -> row of first half
+        self.pot_slot = pot_slot.reshape(F * 4, 2).to(dev)  # index floor index * 4 + orientation
         self.pot_features = pot_features.to(dev)
         self.pot_lossless = pot_lossless.to(dev)
         self.useful_pot = useful_pot.to(dev)
