@@ -6,6 +6,7 @@ work: OvercookedEnv.step on a uniformly random joint action, then the observatio
 reset (OvercookedEnv.reset, as the wrapper does) when it is done at the horizon.
 """
 import argparse
+import gzip
 import json
 import time
 
@@ -66,14 +67,37 @@ def run(layout, batch, observation, seconds, seed):
             return steps / elapsed, steps, elapsed
 
 
+def verify(path):
+    """Replay the first episode of a conformance recording (spec §11) in this reference setup; returns the number of
+    steps whose featurized observations or shaped rewards differ, or whose episode return differs (0 = the same)."""
+    with gzip.open(path, "rt") as f:
+        lines = [json.loads(line) for line in f]
+    header = lines[0]
+    env = make_env(header["layout"])
+    bad, sparse_return = 0, 0
+    for rec in lines[1:1 + header["horizon"]]:
+        features = [list(map(int, x)) for x in env.featurize_state_mdp(env.state)]
+        _, sparse, _, info = env.step(tuple(Action.INDEX_TO_ACTION[a] for a in rec["action"]))
+        sparse_return += sparse
+        bad += features != rec["obs"]["featurize"] or list(info["shaped_r_by_agent"]) != rec["shaped_by_agent"]
+    final = lines[1 + header["horizon"]]
+    return bad + (sparse_return != final["return_sparse"])
+
+
 def main():
     parser = argparse.ArgumentParser()
+    parser.add_argument("--verify", help="a conformance recording to replay first; exits 1 if this setup differs")
     parser.add_argument("--layout", default="cramped_room")
     parser.add_argument("--batch", type=int, nargs="+", default=[1])
     parser.add_argument("--observation", choices=["featurized", "lossless"], default="featurized")
     parser.add_argument("--seconds", type=float, default=5.0)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
+    if args.verify:
+        mismatches = verify(args.verify)
+        print(json.dumps({"verify": args.verify, "mismatches": mismatches}), flush=True)
+        if mismatches:
+            raise SystemExit(1)
     for batch in args.batch:
         rates = [run(args.layout, batch, args.observation, args.seconds, seed)[0] for seed in range(args.repeats)]
         print(json.dumps({"batch": batch, "observation": args.observation, "rates": rates}), flush=True)

@@ -107,14 +107,20 @@ def reference_rows(batches, quick: bool, layout: str):
     python = ensure_reference_venv()
     rows = []
     seconds, repeats = (2.0, 1) if quick else (5.0, 3)
+    recording = ROOT / ".." / "shared" / "conformance" / "overcooked" / "greedy" / f"{layout}.jsonl.gz"
     for observation, obs_batches in (("featurized", batches), ("lossless", batches[:1])):
-        cmd = [str(python), "-W", "ignore", str(BENCH / "_overcooked_reference.py"), "--layout", layout,
+        # First replay a recorded game in the reference, so the timed setup is shown to be the recorded rules.
+        verify = ["--verify", str(recording)] if observation == "featurized" and recording.exists() else []
+        cmd = [str(python), "-W", "ignore", str(BENCH / "_overcooked_reference.py"), "--layout", layout, *verify,
                "--observation", observation, "--seconds", str(seconds), "--repeats", str(repeats),
                "--batch", *map(str, obs_batches)]
         out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
         for line in out.splitlines():
             if line.startswith("{"):
                 r = json.loads(line)
+                if "verify" in r:
+                    print(f"reference replays {Path(r['verify']).name} with {r['mismatches']} mismatches")
+                    continue
                 rows.append(("reference overcooked-ai 1.1.0", f"overcooked/{layout}", observation, r["batch"],
                              statistics.median(r["rates"])))
     return rows
