@@ -4,6 +4,8 @@ Cells are flat indices ``row * 8 + col``. Index ``OFF_BOARD`` (64) is one extra 
 outside the board: the padded board holds Rigid there, so a move, a roll, a kick or a blast towards the edge is
 blocked by the same test that blocks it at a rigid wall.
 """
+import functools
+
 import torch
 
 BOARD_SIZE = 8
@@ -59,3 +61,9 @@ def _ray_table() -> torch.Tensor:
 
 NEIGHBOURS = _neighbour_table()
 RAYS = _ray_table()
+
+
+@functools.lru_cache(maxsize=None)
+def tables(device: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """(NEIGHBOURS flattened to [65*6], RAYS) on ``device``, copied there once."""
+    return NEIGHBOURS.to(device).view(-1), RAYS.to(device)

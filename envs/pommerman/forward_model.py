@@ -74,7 +74,7 @@ def step(state: TensorDict, actions: torch.Tensor, max_steps: int = C.MAX_STEPS)
     """Advance every game by one step. Returns (next_state, rewards [E,2] long, done [E] bool, result [E] long)."""
     dev = actions.device
     E = state.batch_size[0]
-    NB = C.NEIGHBOURS.to(dev).view(-1)
+    NB, rays = C.tables(str(dev))
     act = actions
     cells = C.NUM_CELLS + 2
 
@@ -209,7 +209,6 @@ def step(state: TensorDict, actions: torch.Tensor, max_steps: int = C.MAX_STEPS)
     fire = valid & ((blife == 0) | (board.gather(1, bpos) == C.FLAMES))
     remaining = valid & ~fire
     exploded = torch.zeros(E, cells, dtype=torch.bool, device=dev)
-    rays = C.RAYS.to(dev)
     reach = torch.arange(1, C.BOARD_SIZE, device=dev)
     while fire.any():
         returned = _count(bowner, fire, 3)[:, :2].long()
