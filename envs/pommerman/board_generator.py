@@ -82,3 +82,25 @@ def generate_boards(num: int, generator: torch.Generator, device="cpu") -> tuple
     for i, (r, c) in enumerate(C.START_POSITIONS):
         board[:, r * _N + c] = C.AGENT0 + i
     return board, items
+
+
+class BoardPool:
+    """Boards drawn ahead in bulk: generation costs about the same number of tensor operations for one board as for
+    thousands (the acceptance test is a flood fill), so partial resets of a few games take theirs from a stock."""
+
+    def __init__(self, generator: torch.Generator, device="cpu", size: int = 1024):
+        self.generator, self.device, self.size = generator, device, size
+        self._board = self._items = None
+        self._next = 0
+
+    def draw(self, num: int) -> tuple[torch.Tensor, torch.Tensor]:
+        left = 0 if self._board is None else len(self._board) - self._next
+        if num > left:
+            board, items = generate_boards(max(self.size, num - left), self.generator, self.device)
+            if left:
+                board = torch.cat([self._board[self._next:], board])
+                items = torch.cat([self._items[self._next:], items])
+            self._board, self._items, self._next = board, items, 0
+        out = self._board[self._next:self._next + num], self._items[self._next:self._next + num]
+        self._next += num
+        return out

@@ -7,7 +7,7 @@ from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from . import constants as C
-from .board_generator import generate_boards
+from .board_generator import BoardPool
 from .forward_model import step as forward_step
 from .observations import FEATURIZED_DIM, PLANES, SCALARS, SHARED_DIM, STATE_DIM, featurized, global_state, planes
 from .state import DEFAULT_BOMB_SLOTS, initial_state
@@ -54,12 +54,13 @@ class PommermanEnv(EnvBase):
             truncated=Categorical(2, shape=(1,), dtype=torch.bool))
         self.group_map = {"agents": [f"agent_{i}" for i in range(A)]}
         self.rng = torch.Generator(device=self.device)
+        self._boards = BoardPool(self.rng, self.device, size=max(num_envs, 256))
         self._set_seed(seed)
-        board, items = generate_boards(num_envs, self.rng, self.device)
-        self.game_state = initial_state(board, items, DEFAULT_BOMB_SLOTS)
+        self.game_state = initial_state(*self._boards.draw(num_envs), DEFAULT_BOMB_SLOTS)
 
     def _set_seed(self, seed: int | None) -> None:
         self.rng.manual_seed(int(torch.seed() if seed is None else seed))
+        self._boards = BoardPool(self.rng, self.device, size=self._boards.size)  # drop boards drawn before
 
     def _observations(self, state) -> tuple[dict, torch.Tensor]:
         """(the ("agents", ...) tensors, the critic state) of every game in ``state``."""
@@ -82,8 +83,7 @@ class PommermanEnv(EnvBase):
         else:
             where = torch.ones(self.batch_size, dtype=torch.bool, device=self.device)
         idx = where.nonzero(as_tuple=True)[0]
-        board, items = generate_boards(len(idx), self.rng, self.device)
-        fresh = initial_state(board, items, self.game_state["bomb_life"].shape[1])
+        fresh = initial_state(*self._boards.draw(len(idx)), self.game_state["bomb_life"].shape[1])
         agents, critic_state = self._observations(fresh)
         if len(idx) == self.num_envs:
             self.game_state = fresh
