@@ -14,16 +14,18 @@ iteration, so a run killed at any moment and resumed has every iteration's row e
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
 import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, OmegaConf
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
 from torchrl.envs import EnvBase
@@ -31,7 +33,11 @@ from torchrl.record.loggers import get_logger
 from tqdm import tqdm
 
 from torchrl_p2r.data import RepresentationBuffer, agent_segments, by_policy
+from torchrl_p2r.encoders.p2r import P2REncoder
+from torchrl_p2r.metrics import crpb
 from torchrl_p2r.objectives.mappo import PopulationMAPPOLoss
+from torchrl_p2r.objectives.p2r import P2RLoss
+from torchrl_p2r.optim import riemannian_optimizer
 from torchrl_p2r.population import NonFiniteError, Population, random_derangement
 
 CHECKPOINT = "checkpoint.pt"
@@ -203,8 +209,6 @@ class Experiment:
         self.repr_optimizer = None
         self.repr_buffer = None
         if encoder is not None:
-            from torchrl_p2r.optim import riemannian_optimizer
-
             self.repr_optimizer = riemannian_optimizer(self.loss.representation_parameters(), lr=cfg.p2r.lr)
             self.repr_buffer = RepresentationBuffer(
                 cfg.population, cfg.p2r.buffer_capacity, cfg.p2r.segment_len, env_info.num_actions, self.generator
@@ -248,8 +252,6 @@ class Experiment:
         )
         if cfg.collector.workers <= 1:
             return Collector(self.make_env(num_envs=self.envs_per_worker, seed=seed), policy, **kwargs)
-        from functools import partial
-
         env_fns = [partial(self.make_env, num_envs=self.envs_per_worker, seed=seed + w) for w in range(cfg.collector.workers)]
         return Collector(env_fns, policy, num_collectors=cfg.collector.workers, sync=True, **kwargs)
 
@@ -292,8 +294,6 @@ class Experiment:
             self.loss.representation.load_state_dict(state["representation"])
             self.repr_optimizer.load_state_dict(state["repr_optimizer"])
             if state["repr_buffer"] is not None:
-                from tensordict import TensorDict
-
                 items = TensorDict(state["repr_buffer"])
                 self.repr_buffer.buffer.extend(items.auto_batch_size_(batch_dims=2))
 
@@ -512,8 +512,6 @@ class Experiment:
             labels = torch.arange(cfg.population)[:, None].expand(z.shape[:2])
             value = None  # CRPB's intra-policy term needs two test trajectories per policy
             if z.shape[1] >= 2:
-                from torchrl_p2r.metrics import crpb
-
                 value = float(crpb(z.flatten(0, 1).double(), labels.flatten(), c=self.loss.curvature))
                 result["crpb"] = value
             torch.save({"embedding": z.cpu(), "policy_id": labels, "crpb": value}, self.run_dir / "final_embeddings.pt")
@@ -557,6 +555,8 @@ def validate_config(cfg: DictConfig) -> None:
     _choice(cfg, "encoder", ENCODERS)
     _choice(cfg, "p2r.mode", MODES)
     _choice(cfg, "logger", LOGGERS)
+    if cfg.logger == "wandb" and importlib.util.find_spec("wandb") is None:
+        raise ConfigError("logger=wandb needs the wandb package: pip install 'torchrl-p2r[wandb]' (or logger=csv)")
     _choice(cfg, "opponent", OPPONENTS)
     if cfg.opponent == "simple_agent" and cfg.env != "pommerman":
         raise ConfigError(f"opponent=simple_agent needs env=pommerman, got env={cfg.env!r}")
@@ -598,8 +598,6 @@ def validate_config(cfg: DictConfig) -> None:
 
 def p2r_representation(cfg: DictConfig, feature_dim: int):
     """``() -> (P2REncoder, P2RLoss)`` for the config's P2R options."""
-    from torchrl_p2r.encoders.p2r import P2REncoder
-    from torchrl_p2r.objectives.p2r import P2RLoss
 
     def make():
         encoder = P2REncoder(
@@ -615,6 +613,7 @@ def p2r_representation(cfg: DictConfig, feature_dim: int):
     return make
 
 
+# The env families are imported inside these functions so that a run loads only its own.
 def overcooked_env(num_envs: int, seed: int, *, layout: str, horizon: int, device: str) -> EnvBase:
     """Featurized Overcooked; shaping is applied by the loop from the reward parts, so the env's is off."""
     from envs.overcooked import OvercookedEnv
@@ -630,8 +629,6 @@ def pommerman_env(num_envs: int, seed: int, *, device: str) -> EnvBase:
 
 def env_setup(cfg: DictConfig) -> tuple[Callable[..., EnvBase], EnvInfo]:
     """The env factory (picklable, for collector workers) and what the loop needs to know about it."""
-    from functools import partial
-
     if cfg.env == "overcooked":
         from envs.overcooked.tables import FEATURIZED_SIZE, NUM_ACTIONS
 
