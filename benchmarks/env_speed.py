@@ -28,7 +28,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 BENCH = Path(__file__).resolve().parent
 REFERENCE_VENV = BENCH / ".reference_venv"
-REFERENCE_PACKAGES = ["overcooked-ai==1.1.0", "numpy<2", "scipy", "gym", "tqdm"]
+REFERENCE = "overcooked-ai==1.1.0"  # installed without its declared extras (pygame, ipython, ipywidgets: unused here)
+REFERENCE_NEEDS = ["numpy<2", "scipy", "gym", "tqdm"]  # what it imports; scipy is used but not declared
 BATCHES = (1, 64, 1024, 4096)
 
 
@@ -95,9 +96,10 @@ def overcooked_rows(batches, quick: bool, layout: str):
 def ensure_reference_venv() -> Path:
     python = REFERENCE_VENV / "bin" / "python"
     if not python.exists():
-        print(f"creating {REFERENCE_VENV} with {' '.join(REFERENCE_PACKAGES)} ...", flush=True)
+        print(f"creating {REFERENCE_VENV} with {REFERENCE} and {' '.join(REFERENCE_NEEDS)} ...", flush=True)
         subprocess.run([sys.executable, "-m", "venv", str(REFERENCE_VENV)], check=True)
-        subprocess.run([str(python), "-m", "pip", "install", "-q", "--no-deps", *REFERENCE_PACKAGES], check=True)
+        subprocess.run([str(python), "-m", "pip", "install", "-q", "--no-deps", REFERENCE], check=True)
+        subprocess.run([str(python), "-m", "pip", "install", "-q", *REFERENCE_NEEDS], check=True)
     return python
 
 
