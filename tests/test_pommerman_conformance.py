@@ -37,6 +37,15 @@ def test_exact_at_any_batch_position(name):
         assert replay(path, batch_order=order) == []
 
 
+def test_all_recordings_in_one_shuffled_batch_are_exact():
+    """All 257 records of the 14 files as one batch of start states, at shuffled positions."""
+    n = sum(len(load_runs(f)) for f in FILES)
+    order = list(range(n))
+    random.Random(7).shuffle(order)
+    assert replay(FILES, batch_order=order) == []
+    assert replay(FILES, batch_order=order, chained=False) == []
+
+
 def test_replay_reports_a_wrong_expectation(tmp_path):
     """The comparison can fail: a recording edited to expect a different board yields that mismatch."""
     lines = (DATA / "scenarios.jsonl").read_text().splitlines()

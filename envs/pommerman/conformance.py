@@ -24,6 +24,7 @@ STATE_FIELDS = ("board", "bomb_life", "bomb_blast_strength", "bomb_moving_direct
 
 @dataclass(frozen=True)
 class Mismatch:
+    file: str
     record: int  # line number in the file
     step: int  # index of the transition within the record
     field: str
@@ -59,40 +60,42 @@ def load_runs(path) -> list[tuple[int, list[_Transition]]]:
 
 
 def replay(path, *, chained: bool = True, batch_order=None, device="cpu") -> list[Mismatch]:
-    """Replay every record of ``path`` in one batch and return the mismatches (empty when exact).
+    """Replay every record of ``path`` (a file, or a list of files) in one batch; return the mismatches.
 
     chained: feed each step the simulator's own previous state (True) or the recorded one (False).
-    batch_order: a permutation of the runs; run r sits at batch position batch_order[r].
+    batch_order: a permutation of the runs (files in the given order, records in file order); run r sits at
+    batch position batch_order[r].
     """
-    runs = load_runs(path)
+    paths = [Path(p) for p in path] if isinstance(path, (list, tuple)) else [Path(path)]
+    runs = [(p.name, line, trans) for p in paths for line, trans in load_runs(p)]
     R = len(runs)
     order = list(range(R)) if batch_order is None else list(batch_order)
     if sorted(order) != list(range(R)):
         raise ValueError(f"batch_order must be a permutation of range({R}), got {batch_order!r}")
     at = {r: order[r] for r in range(R)}  # run -> batch slot
     run_of = {slot: r for r, slot in at.items()}
-    horizon = max(len(t) for _, t in runs)
-    state = load_records([runs[run_of[b]][1][0].before for b in range(R)], device=device)
+    horizon = max(len(t) for _, _, t in runs)
+    state = load_records([runs[run_of[b]][2][0].before for b in range(R)], device=device)
     mismatches = []
     for k in range(horizon):
+        live = [b for b in range(R) if k < len(runs[run_of[b]][2])]  # batch slots whose run has step k
         if not chained and k > 0:
-            state = load_records([_step_or_last(runs[run_of[b]][1], k).before for b in range(R)],
-                                 bomb_slots=state["bomb_life"].shape[1], device=device)
+            state[torch.tensor(live)] = load_records([runs[run_of[b]][2][k].before for b in live],
+                                                     bomb_slots=state["bomb_life"].shape[1], device=device)
         # a finished run keeps replaying its last actions; its results are no longer compared
-        actions = torch.tensor([_step_or_last(runs[run_of[b]][1], k).actions for b in range(R)], device=device)
+        actions = torch.tensor([_step_or_last(runs[run_of[b]][2], k).actions for b in range(R)], device=device)
         state, rewards, done, result = step(state, actions)
-        got = to_records(state)
-        for r, (line, trans) in enumerate(runs):
-            if k >= len(trans):
-                continue
-            b, t = at[r], trans[k]
+        got = dict(zip(live, to_records(state[torch.tensor(live)])))
+        for b in live:
+            name, line, trans = runs[run_of[b]]
+            t = trans[k]
             for field in STATE_FIELDS:
                 if got[b][field] != t.after[field]:
-                    mismatches.append(Mismatch(line, k, field, t.after[field], got[b][field]))
+                    mismatches.append(Mismatch(name, line, k, field, t.after[field], got[b][field]))
             for field, exp, val in (("rewards", t.rewards, rewards[b].tolist()), ("done", t.done, bool(done[b])),
                                     ("result", t.result, RESULT_NAMES[int(result[b])])):
                 if exp != val:
-                    mismatches.append(Mismatch(line, k, field, exp, val))
+                    mismatches.append(Mismatch(name, line, k, field, exp, val))
     return mismatches
 
 
