@@ -86,6 +86,25 @@ def test_training_reward_mixes_sparse_and_annealed_shaped():
     assert env.shaping_coefficient == 0.5
 
 
+def test_global_state_holds_player0_view_counters_and_time():
+    ep = recorded("cramped_room")[2]
+    t_obj = next(t for t, s in enumerate(ep.steps) if s["state"]["counters"])
+    env = OvercookedEnv("cramped_room", num_envs=1)
+    td = env.reset()
+    for s in ep.steps[:t_obj]:
+        td["agents", "action"] = torch.tensor([s["action"]])
+        td = env.step(td)["next"]
+    state, counters = td["state"][0], ep.steps[t_obj]["state"]["counters"]
+    assert state.shape == (96 + 3 * 9 + 1,)
+    assert state[:96].tolist() == ep.steps[t_obj]["obs"]["featurize"][0]
+    counter_cells = [(x, y) for y, row in enumerate(PAPER_LAYOUTS["cramped_room"]) for x, c in enumerate(row) if c == "X"]
+    expected = torch.zeros(9, 3)
+    for x, y, obj in counters:
+        expected[counter_cells.index((x, y)), {"onion": 0, "dish": 1}.get(obj, 2)] = 1
+    assert torch.equal(state[96:-1].view(9, 3), expected)
+    assert state[-1].item() == pytest.approx(t_obj / 400)
+
+
 def test_partial_reset_touches_only_the_masked_games():
     env = OvercookedEnv("coordination_ring", num_envs=4)
     td = env.reset()

@@ -26,7 +26,8 @@ class OvercookedEnv(EnvBase):
       ("agents", "sparse_reward") [E, 2, 1] the delivery reward of each player (20 to the one who served);
       ("agents", "shaped_reward") [E, 2, 1] each player's shaped reward, unscaled (3 onion in pot, 3 useful dish
                                   pickup, 5 soup pickup);
-      "state"                     [E, S] global state for a centralised critic (see observations.global_state);
+      "state"                     [E, S] global state for a centralised critic: player 0's featurized vector (both
+                                  blocks and positions), one-hot counter contents, elapsed fraction of the horizon;
       "done", "terminated", "truncated" [E, 1]: the game ends by the horizon only, so done = truncated.
     The shaping coefficient λ follows ``shaping``: a number (constant) or a callable frames -> λ, where frames counts
     env steps taken by this env (E per step). Change it during training with ``set_shaping_coefficient`` or

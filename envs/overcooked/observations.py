@@ -60,10 +60,6 @@ def featurized(state: OvercookedState, tables: LayoutTables, horizon: int = 400)
     return Featurizer(tables, horizon)(state)[0]
 
 
-def global_state(state: OvercookedState, tables: LayoutTables, horizon: int = 400) -> torch.Tensor:
-    return Featurizer(tables, horizon)(state, with_observation=False)[1]
-
-
 def lossless(state: OvercookedState, tables: LayoutTables, horizon: int) -> torch.Tensor:
     """[E, 2, 26, H, W] float32 (see the module docstring for the axis order)."""
     E, N = state.pos.shape[0], tables.num_cells
