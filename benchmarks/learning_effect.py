@@ -7,7 +7,8 @@ Every run is the recipe's loop (``torchrl_p2r.experiment``) with the recipe's de
 below. The table gives, per encoder, the mean and spread (sample std) over seeds of the final training
 sparse return (mean of the last tenth of iterations), the sparse return of held-out test episodes, and
 the CRPB (eq. 15) of those test episodes' embeddings (P2R only), plus the median wall time of a run
-(``--jobs`` runs share the machine at once).
+(``--jobs`` runs share the machine at once). Runs go to ``runs/learning_effect/`` (git-ignored), the
+table to ``benchmarks/results/learning_effect.md``.
 """
 from __future__ import annotations
 
@@ -45,8 +46,8 @@ def spread(values: list[float], digits: int = 1) -> str:
 
 
 def run_one(job) -> dict:
-    layout, encoder, seed, frames, shaping, extra, out = job
-    run_dir = out / f"{layout}-{encoder}-seed{seed}"
+    layout, encoder, seed, frames, shaping, extra, runs = job
+    run_dir = runs / f"{layout}-{encoder}-seed{seed}"
     shutil.rmtree(run_dir, ignore_errors=True)
     cfg = config(layout=layout, encoder=encoder, seed=seed, frames=frames, **{"shaping.horizon_frames": shaping}, **extra)
     start = time.perf_counter()
@@ -62,12 +63,13 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=2_048_000)
     parser.add_argument("--jobs", type=int, default=2, help="runs side by side (processes)")
     parser.add_argument("--shaping-frames", type=int, default=None, help="default: two thirds of --frames")
-    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "learning_effect")
+    parser.add_argument("--runs", type=Path, default=ROOT / "runs" / "learning_effect", help="run directories")
+    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "learning_effect.md")
     parser.add_argument("--override", nargs="*", default=[], help="extra recipe options, key=value")
     args = parser.parse_args()
     shaping = args.shaping_frames if args.shaping_frames is not None else args.frames * 2 // 3
     extra = dict(item.split("=", 1) for item in args.override)
-    jobs = [(args.layout, encoder, seed, args.frames, shaping, extra, args.out)
+    jobs = [(args.layout, encoder, seed, args.frames, shaping, extra, args.runs)
             for encoder in ("p2r", "none") for seed in args.seeds]
     rows = {}
     # each run uses one torch thread (the recipe default), so runs side by side fill the cores
@@ -94,8 +96,8 @@ def main() -> None:
         )
     table = "\n".join(lines)
     print("\n" + table)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "table.md").write_text(table + "\n")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(table + "\n")
 
 
 if __name__ == "__main__":
