@@ -75,8 +75,10 @@ def _bfs(board, passable, node, me):
         visited |= frontier
         dist = torch.where(frontier.flatten(1), k, dist)
         grow = frontier & passable
-        new = neighbours(grow) & node & ~visited
-        first = first | torch.stack([neighbours(grow & first[:, d]) for d in range(4)], 1) & new[:, None]
+        # one shift of [grown cells, grown cells per first step] serves the frontier and the first-step sets
+        spread = neighbours(torch.cat([grow[:, None], grow[:, None] & first], 1))
+        new = spread[:, 0] & node & ~visited
+        first = first | (spread[:, 1:] & new[:, None])
         frontier, k = new, k + 1
     return dist, (first & visited[:, None]).flatten(2)
 
