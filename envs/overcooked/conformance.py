@@ -107,7 +107,9 @@ def state_from_records(records: list[dict], layout: Layout, tables: LayoutTables
                 raise ValueError(f"pot {pot!r} cannot occur under the 2019 onion-only rules")
             s.pots[e, k] = pot_code(pot["onions"], pot["tick"])
         for x, y, obj in rec["counters"]:
-            s.objects[e, layout.cell(x, y)] = _object_code(obj)
+            if layout.cell(x, y) not in layout.counter_cells:
+                raise ValueError(f"an object {obj!r} is recorded at ({x}, {y}), which is not a counter")
+            s.counters[e, layout.counter_cells.index(layout.cell(x, y))] = _object_code(obj)
     return s
 
 
@@ -118,7 +120,7 @@ def state_records(state: OvercookedState, layout: Layout) -> list[dict]:
     for e in range(state.pos.shape[0]):
         pos, ori, held = state.pos[e].tolist(), state.ori[e].tolist(), state.held[e].tolist()
         onions, ticks = zip(*(pot_onions_tick(code) for code in state.pots[e, :len(pots)].tolist()))
-        objects = state.objects[e].tolist()
+        counters = state.counters[e].tolist()
         out.append({
             "timestep": int(state.timestep[e]),
             "players": [{"pos": list(layout.xy(pos[i])), "or": ori[i], "held": _object_record(held[i])}
@@ -126,7 +128,8 @@ def state_records(state: OvercookedState, layout: Layout) -> list[dict]:
             "pots": [{"pos": list(layout.xy(c)), "onions": onions[k], "tomatoes": 0, "tick": ticks[k],
                       "cooking": 0 <= ticks[k] < COOK_TIME, "ready": ticks[k] >= COOK_TIME}
                      for k, c in enumerate(pots)],
-            "counters": [[*layout.xy(c), _object_record(o)] for c, o in enumerate(objects) if o != NOTHING],
+            "counters": [[*layout.xy(c), _object_record(o)] for c, o in zip(layout.counter_cells, counters)
+                         if o != NOTHING],
         })
     return out
 

@@ -48,7 +48,8 @@ def _interact(state: OvercookedState, actions: torch.Tensor, tables: LayoutTable
     node = state.pos * 4 + state.ori
     target = lookup(tables.front, node)  # faced cell [E, 2]
     terrain = lookup(tables.terrain, target) * (actions == INTERACT)  # floor (no effect) unless interacting
-    obj = state.objects.gather(1, target)
+    counter_col = lookup(tables.counter_of_cell, target)
+    obj = state.counters.gather(1, counter_col)
     pot_col = lookup(tables.pot_of_cell, target)
     pot = state.pots.gather(1, pot_col)
     base = (terrain * 4 + state.held) * 4
@@ -62,7 +63,7 @@ def _interact(state: OvercookedState, actions: torch.Tensor, tables: LayoutTable
     # Dish pickup pays if no dish lies on a counter and fewer dishes are held than useful pots (pots from before the
     # interacts; counters and hands as they are when the player acts, so after player 0 for player 1).
     useful_pots = lookup(tables.useful_pot, state.pots).sum(1)
-    dishes_on_counters = (state.objects == DISH).sum(1)
+    dishes_on_counters = (state.counters == DISH).sum(1)
     after_p0 = dishes_on_counters + (out[:, 0, NEW_OBJECT] == DISH).long() - (obj[:, 0] == DISH).long()
     counter_dishes = torch.stack([dishes_on_counters, after_p0], 1)
     other_hand = torch.stack([state.held[:, 1], out[:, 0, NEW_HELD]], 1)  # the taker's own hand is empty
@@ -72,7 +73,7 @@ def _interact(state: OvercookedState, actions: torch.Tensor, tables: LayoutTable
     state.held = out[..., NEW_HELD].contiguous()
     # On a shared cell player 1's result is the final one: write it for both, so the scatter has no conflict.
     final = torch.where(same[:, None, None], out[:, 1:], out)
-    state.objects.scatter_(1, target, final[..., NEW_OBJECT])
+    state.counters.scatter_(1, counter_col, final[..., NEW_OBJECT])
     state.pots.scatter_(1, pot_col, final[..., NEW_POT])
     return out, dish_useful
 

@@ -50,7 +50,7 @@ class Featurizer:
         for k in range(2):
             obs[:, :, 23 + 10 * k:30 + 10 * k] = per_slot[:, :, k]
             obs[:, :, 69 + 10 * k:76 + 10 * k] = other[:, :, k]
-        contents = lookup(self.one_hot, state.objects.index_select(1, t.counter_cells)).reshape(E, -1)
+        contents = lookup(self.one_hot, state.counters[:, :t.num_counters]).reshape(E, -1)
         elapsed = state.timestep.float()[:, None] / self.horizon
         return (obs if with_observation else None), torch.cat([obs[:, 0], contents, elapsed], 1)
 
@@ -66,7 +66,7 @@ def lossless(state: OvercookedState, tables: LayoutTables, horizon: int) -> torc
     dev = state.pos.device
     # Channels 16..25 are the same for both players; build them once.
     dynamic = torch.zeros(E, LOSSLESS_CHANNELS - 16, N, device=dev)
-    objects = state.objects.scatter(1, state.pos, state.held)  # held objects lie at the holder's cell
+    objects = state.cell_objects(tables).scatter_(1, state.pos, state.held)  # held ones lie at the holder's cell
     soup = (objects == SOUP).float()
     dynamic[:, 18 - 16] = soup * SOUP_ONIONS
     dynamic[:, 21 - 16] = soup

@@ -13,9 +13,12 @@ _ARROW = "^v><"
 _DIRECTION_NAMES = ("north", "south", "east", "west")
 
 
-def _game(state: OvercookedState, index: int):
+def _game(state: OvercookedState, layout: Layout, index: int):
     pos, ori, held = state.pos[index].tolist(), state.ori[index].tolist(), state.held[index].tolist()
-    return pos, ori, held, state.objects[index].tolist(), state.pots[index].tolist(), int(state.timestep[index])
+    objects = [NOTHING] * len(layout.terrain)
+    for c, obj in zip(layout.counter_cells, state.counters[index].tolist()):
+        objects[c] = obj
+    return pos, ori, held, objects, state.pots[index].tolist(), int(state.timestep[index])
 
 
 def _pot_text(code: int) -> str:
@@ -30,7 +33,7 @@ def _pot_text(code: int) -> str:
 def ascii_view(state: OvercookedState, layout: Layout, index: int = 0) -> str:
     """Two characters per cell: terrain then content (counter object, pot onions with * cooking / ! ready);
     players as their number then an arrow for the facing direction; a legend below."""
-    pos, ori, held, objects, pots, t = _game(state, index)
+    pos, ori, held, objects, pots, t = _game(state, layout, index)
     pot_of = {c: k for k, c in enumerate(layout.pot_cells)}
     lines = []
     for y in range(layout.height):
@@ -65,7 +68,7 @@ def rgb_array(state: OvercookedState, layout: Layout, index: int = 0, cell: int 
     """[H * cell, W * cell, 3] uint8: terrain, objects on counters, players (a disc with a nose pointing where they
     face, the held object as a small disc on top), pots with one dot per onion and a timer bar (orange while
     cooking, green when ready)."""
-    pos, ori, held, objects, pots, _ = _game(state, index)
+    pos, ori, held, objects, pots, _ = _game(state, layout, index)
     img = np.zeros((layout.height * cell, layout.width * cell, 3), dtype=np.uint8)
     yy, xx = np.mgrid[0:cell, 0:cell] + 0.5
 

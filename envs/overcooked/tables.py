@@ -247,6 +247,11 @@ class LayoutTables:
         self.pot_of_cell = torch.tensor(pot_of_cell, dtype=torch.long, device=dev)
         self.pot_cells = torch.tensor(self.pot_cells_list, dtype=torch.long, device=dev)
         self.counter_cells = torch.tensor(layout.counter_cells, dtype=torch.long, device=dev)
+        self.num_counters = len(layout.counter_cells)
+        counter_of_cell = [self.num_counters] * N  # the scratch counter column where there is no counter
+        for k, c in enumerate(layout.counter_cells):
+            counter_of_cell[c] = k
+        self.counter_of_cell = torch.tensor(counter_of_cell, dtype=torch.long, device=dev)
         self.num_floor = F
         floor_index = [-1] * N
         for f, c in enumerate(floor):
