@@ -15,30 +15,8 @@ import argparse
 import time
 
 import torch
-from tensordict import TensorDict
-
 from torchrl_p2r import P2REncoder, P2RLoss, crpb, riemannian_optimizer
-
-
-def random_mdp(num_states, num_actions, num_policies, gen):
-    transitions = torch.softmax(2 * torch.randn(num_states, num_actions, num_states, generator=gen), -1)
-    policies = torch.softmax(2 * torch.randn(num_policies, num_states, num_actions, generator=gen), -1)
-    return transitions, policies
-
-
-def play(transitions, policies, per_policy, steps, gen):
-    """Trajectories [P·K, T, S+A] from random start states, labelled by policy id."""
-    num_states, num_actions = transitions.shape[:2]
-    ids = torch.arange(len(policies)).repeat_interleave(per_policy)
-    s = torch.randint(num_states, (len(ids),), generator=gen)
-    rows = []
-    for _ in range(steps):
-        a = torch.multinomial(policies[ids, s], 1, generator=gen).squeeze(-1)
-        rows.append(torch.cat([torch.eye(num_states)[s], torch.eye(num_actions)[a]], -1))
-        s = torch.multinomial(transitions[s, a], 1, generator=gen).squeeze(-1)
-    x = torch.stack(rows, 1)
-    mask = torch.ones(x.shape[:2], dtype=torch.bool)
-    return TensorDict({"trajectory": x, "trajectory_mask": mask, "policy_id": ids}, batch_size=[len(ids)])
+from torchrl_p2r.synthetic import random_mdp, sample_trajectories
 
 
 def main():
@@ -61,7 +39,7 @@ def main():
     encoder = P2REncoder(args.states + args.actions, args.window, hidden=(32, 32), embedding_dim=4)
     loss = P2RLoss(encoder, mode=args.mode)
     optimizer = riemannian_optimizer(encoder, lr=args.lr)
-    held_out = play(transitions, policies, 20, args.steps, torch.Generator().manual_seed(args.seed + 1000))
+    held_out = sample_trajectories(transitions, policies, 20, args.steps, torch.Generator().manual_seed(args.seed + 1000))
 
     def measure():
         with torch.no_grad():
@@ -71,7 +49,7 @@ def main():
     print(f"held-out CRPB before training: {measure():.3f}")
     start, iteration = time.monotonic(), 0
     while time.monotonic() - start < args.seconds:
-        out = loss(play(transitions, policies, 8, args.steps, gen))
+        out = loss(sample_trajectories(transitions, policies, 8, args.steps, gen))
         objective = sum(v for k, v in out.items() if k.startswith("loss_"))
         optimizer.zero_grad()
         objective.backward()

@@ -2,9 +2,9 @@
 
 import pytest
 import torch
-from tensordict import TensorDict
 
 from torchrl_p2r import P2REncoder, P2RLoss, crpb, riemannian_optimizer
+from torchrl_p2r.synthetic import random_mdp, sample_trajectories
 
 NUM_STATES, NUM_ACTIONS, NUM_POLICIES, T, W = 6, 4, 5, 24, 4
 
@@ -19,23 +19,11 @@ def one_thread():
 
 
 def make_mdp(seed=0):
-    gen = torch.Generator().manual_seed(seed)
-    transitions = torch.softmax(2 * torch.randn(NUM_STATES, NUM_ACTIONS, NUM_STATES, generator=gen), -1)
-    policies = torch.softmax(2 * torch.randn(NUM_POLICIES, NUM_STATES, NUM_ACTIONS, generator=gen), -1)
-    return transitions, policies
+    return random_mdp(NUM_STATES, NUM_ACTIONS, NUM_POLICIES, torch.Generator().manual_seed(seed))
 
 
 def sample(transitions, policies, per_policy, gen):
-    """[P·K, T, S+A] one-hot (state ⊕ action) trajectories from random start states, with policy ids."""
-    ids = torch.arange(len(policies)).repeat_interleave(per_policy)
-    s = torch.randint(NUM_STATES, (len(ids),), generator=gen)
-    steps = []
-    for _ in range(T):
-        a = torch.multinomial(policies[ids, s], 1, generator=gen).squeeze(-1)
-        steps.append(torch.cat([torch.eye(NUM_STATES)[s], torch.eye(NUM_ACTIONS)[a]], -1))
-        s = torch.multinomial(transitions[s, a], 1, generator=gen).squeeze(-1)
-    x = torch.stack(steps, 1)
-    return TensorDict({"trajectory": x, "trajectory_mask": torch.ones(x.shape[:2], dtype=torch.bool), "policy_id": ids}, [len(ids)])
+    return sample_trajectories(transitions, policies, per_policy, T, gen)
 
 
 def train(mode, algorithm, lr, iterations=250, seed=0):
