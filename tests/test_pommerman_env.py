@@ -6,6 +6,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.collectors import Collector
+from torchrl.envs import EnvBase
 from torchrl.envs.utils import check_env_specs
 
 from envs.pommerman import PommermanEnv
@@ -66,6 +67,31 @@ def test_partial_reset_changes_only_masked_games():
     assert torch.equal(after[1]["board"], before[1]["board"]) and torch.equal(after[3]["board"], before[3]["board"])
     assert (after["step_count"][[0, 2]] == 0).all() and (after["step_count"][[1, 3]] == 3).all()
     assert torch.equal(td["state"], global_state(after))
+
+
+class _TorchRLReset(PommermanEnv):
+    """The env with EnvBase's own partial reset (a whole-batch TensorDict.where), the reference for ours."""
+    maybe_reset = EnvBase.maybe_reset
+
+
+@pytest.mark.parametrize("observation", ["featurized", "planes"])
+def test_row_wise_partial_reset_equals_torchrl_merge(observation):
+    ours, reference = (cls(num_envs=32, seed=1, observation=observation) for cls in (PommermanEnv, _TorchRLReset))
+    td_ours, td_ref = ours.reset(), reference.reset()
+    gen = torch.Generator().manual_seed(0)
+    resets = 0
+    for t in range(150):
+        action = torch.randint(0, 6, (32, 2), generator=gen)
+        for td in (td_ours, td_ref):
+            td["agents", "action"] = action
+            td["policy_extra"] = torch.full((32, 3), float(t + 1))  # an entry the reset does not write
+        step_ours, td_ours = ours.step_and_maybe_reset(td_ours)
+        step_ref, td_ref = reference.step_and_maybe_reset(td_ref)
+        resets += int(step_ours["next", "done"].sum())
+        assert set(td_ours.keys(True, True)) == set(td_ref.keys(True, True))
+        assert (step_ours == step_ref).all(), f"step {t}: the transition (and its 'next' view) differs"
+        assert (td_ours == td_ref).all(), f"step {t}: the data after the partial reset differs"
+    assert 0 < resets < 32 * 150 / 2  # partial resets did happen, and not only whole-batch ones
 
 
 def test_games_end_with_the_reference_rewards():

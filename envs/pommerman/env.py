@@ -83,18 +83,51 @@ class PommermanEnv(EnvBase):
         else:
             where = torch.ones(self.batch_size, dtype=torch.bool, device=self.device)
         idx = where.nonzero(as_tuple=True)[0]
-        fresh = initial_state(*self._boards.draw(len(idx)), self.game_state["bomb_life"].shape[1])
-        agents, critic_state = self._observations(fresh)
-        if len(idx) == self.num_envs:
-            self.game_state = fresh
-        else:
+        agents, critic_state = self._fresh_games(idx)
+        if len(idx) < self.num_envs:
             # EnvBase.reset keeps the rows that are not reset, so only the fresh games are observed
-            self.game_state[idx] = fresh
             agents = {k: self._scatter_rows(v, idx) for k, v in agents.items()}
             critic_state = self._scatter_rows(critic_state, idx)
         out = self._wrap(agents, critic_state)
         false = torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=self.device)
         out.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})
+        return out
+
+    def _fresh_games(self, idx: torch.Tensor) -> tuple[dict, torch.Tensor]:
+        """Start new games in the rows ``idx``; returns their observations (rows in ``idx`` order)."""
+        fresh = initial_state(*self._boards.draw(len(idx)), self.game_state["bomb_life"].shape[1])
+        if len(idx) == self.num_envs:
+            self.game_state = fresh
+        else:
+            self.game_state[idx] = fresh
+        return self._observations(fresh)
+
+    def maybe_reset(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """EnvBase.maybe_reset with the same result, computed only for the rows that are done.
+
+        EnvBase merges a partial reset with a whole-batch ``TensorDict.where`` (observations, state and every other
+        entry, about 20 ms a step at batch 4096); here each entry is copied once and only the reset rows are
+        rewritten: fresh observations, False done flags, zeros for any other entry (as ``where(..., pad=0)`` does).
+        The copy keeps the step's "next" entries, which share tensors with ``tensordict``, untouched.
+        """
+        done = tensordict.get("done", None)
+        leaves = list(tensordict.items(True, True))
+        if (done is None or "_reset" in tensordict.keys() or tensordict.batch_size != self.batch_size
+                or not all(isinstance(v, torch.Tensor) for _, v in leaves)):
+            return super().maybe_reset(tensordict)
+        rows = done.reshape(self.batch_size).nonzero(as_tuple=True)[0]
+        if len(rows) == 0:
+            return tensordict
+        if len(rows) == self.num_envs:
+            return super().maybe_reset(tensordict)
+        agents, critic_state = self._fresh_games(rows)
+        fresh = {("agents", k): v for k, v in agents.items()}
+        fresh["state"] = critic_state
+        out = tensordict.clone(recurse=False)
+        for key, value in leaves:
+            value = value.clone()
+            value[rows] = fresh.get(key, 0)
+            out.set(key, value)
         return out
 
     def _scatter_rows(self, rows: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
