@@ -141,6 +141,21 @@ def pommerman_rows(batches, quick: bool):
         env = env_cls(num_envs=batch, device="cpu", seed=0)
         rate = median_rate(torchrl_step_fn(env, 200), batch, 200, 1 if quick else 3)
         rows.append(("ours (TorchRL env)", "pommerman", "default", batch, rate))
+    from envs.pommerman.forward_model import step as core_step
+    for batch in batches:  # the simulator core: step + featurized observations and state + resets, no TensorDict
+        env = env_cls(num_envs=batch, device="cpu", seed=0)
+        actions = torch.randint(0, 6, (220, batch, 2), generator=torch.Generator().manual_seed(0))
+        t = {"i": 0}
+
+        def core():
+            env.game_state, _, done, _ = core_step(env.game_state, actions[t["i"] % 220], env.max_steps)
+            t["i"] += 1
+            env._observations(env.game_state)
+            if bool(done.any()):
+                env._fresh_games(done.nonzero(as_tuple=True)[0])
+
+        rate = median_rate(core, batch, 200, 1 if quick else 3)
+        rows.append(("ours (simulator core)", "pommerman", "featurized", batch, rate))
     return rows
 
 
