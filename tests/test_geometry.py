@@ -218,3 +218,12 @@ def test_curvature_must_be_positive(bad):
 def test_curvature_must_be_a_number():
     with pytest.raises(TypeError, match="curvature c must be a positive number, got 'one'"):
         g.check_curvature("one")
+
+
+def test_curvature_first_used_under_inference_mode_still_backpropagates():
+    x = ball_points(4, 3, 0.37, seed=21)
+    with torch.inference_mode():
+        g.lambda_x(x, 0.37)
+    y = x.clone().requires_grad_()
+    g.lambda_x(y, 0.37).sum().backward()
+    assert torch.isfinite(y.grad).all()

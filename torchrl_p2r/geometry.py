@@ -31,6 +31,7 @@ largest entry.
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 
@@ -77,8 +78,14 @@ def check_curvature(c) -> float:
 
 
 def _k(c, like: torch.Tensor) -> torch.Tensor:
-    """geoopt's sectional curvature k = -c as a tensor matching ``like``."""
-    return torch.tensor(-check_curvature(c), dtype=like.dtype, device=like.device)
+    """geoopt's sectional curvature k = -c as a tensor matching ``like`` (cached: built once per dtype/device)."""
+    return _k_tensor(check_curvature(c), like.dtype, like.device)
+
+
+@functools.lru_cache(maxsize=64)
+def _k_tensor(c: float, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    with torch.inference_mode(False):  # a tensor first made under inference mode could not be saved for backward
+        return torch.tensor(-c, dtype=dtype, device=device)
 
 
 def project(x: torch.Tensor, c=1.0) -> torch.Tensor:
