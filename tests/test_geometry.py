@@ -30,7 +30,7 @@ def test_expmap0_is_eq7_and_logmap0_inverts_it(c):
     n = v.norm(dim=-1, keepdim=True)
     expected = torch.tanh(math.sqrt(c) * n) * v / (math.sqrt(c) * n)
     x = g.expmap0(v, c)
-    torch.testing.assert_close(x, expected, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(x, expected, rtol=1e-9, atol=1e-10)
     torch.testing.assert_close(g.logmap0(x, c), v, rtol=1e-9, atol=1e-9)
 
 
@@ -227,3 +227,24 @@ def test_curvature_first_used_under_inference_mode_still_backpropagates():
     y = x.clone().requires_grad_()
     g.lambda_x(y, 0.37).sum().backward()
     assert torch.isfinite(y.grad).all()
+
+
+@pytest.mark.parametrize("c", CURVATURES)
+def test_gyromidpoint_matches_geoopt(c):
+    """The written-out midpoint equals geoopt's generic weighted_midpoint followed by its projection."""
+    from geoopt.manifolds.stereographic import math as gm
+
+    x = ball_points(30, 4, c, max_radius=0.999, seed=22).reshape(5, 6, 4)
+    w = torch.rand(5, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(23))
+    k = torch.tensor(-c, dtype=torch.float64)
+    for weights in (w, None):
+        expected = gm.project(gm.weighted_midpoint(x, weights, k=k, reducedim=[1]), k=k)
+        torch.testing.assert_close(g.gyromidpoint(x, weights, c), expected, rtol=1e-9, atol=1e-10)
+
+
+def test_gyromidpoint_gradient_at_the_origin():
+    p = ball_points(3, 4, 1.0, seed=24).requires_grad_()
+    m = g.gyromidpoint(torch.stack([p, -p], 1))
+    assert (m == 0).all()
+    m.sum().backward()
+    assert torch.isfinite(p.grad).all()

@@ -218,6 +218,17 @@ def gyromidpoint(x: torch.Tensor, weights: torch.Tensor | None = None, c=1.0) ->
             f"gyromidpoint weights must have shape {tuple(x.shape[:-1])} (the points' shape without "
             f"the last dim), got {tuple(weights.shape)}"
         )
-    k = _k(c, x)
-    mid = _gm.weighted_midpoint(x, weights, k=k, reducedim=[x.dim() - 2], dim=-1, keepdim=False)
-    return project(mid, c)
+    # Written out rather than geoopt's generic weighted_midpoint (tan_k/artan_k for any curvature sign,
+    # an antipode check, ~4x the ops): the Möbius half ½ ⊗ y = tanh(½ artanh(√c‖y‖)) y/(√c‖y‖) is
+    # exactly y / (1 + √(1 - c‖y‖²)), and the projection onto geoopt's radius folds into that scale.
+    c = check_curvature(c)
+    lam = 2 / (1 - c * x.square().sum(-1, keepdim=True)).clamp_min(1e-15)  # λ_i, [..., n, 1]
+    if weights is None:
+        w_lam, w_sum = lam, x.shape[-2]
+    else:
+        w_lam, w_sum = weights.unsqueeze(-1) * lam, weights.sum(-1, keepdim=True)
+    y = (w_lam * x).sum(-2) / (w_lam.sum(-2) - w_sum).clamp_min(1e-10)  # 2 ⊗ m
+    cy2 = c * y.square().sum(-1, keepdim=True)
+    half = (1 + (1 - cy2).clamp_min(1e-15).sqrt()).reciprocal()
+    cap = _max_radius_fraction(x.dtype) * cy2.clamp_min(1e-30).rsqrt()  # geoopt's projection of y·half
+    return y * torch.minimum(half, cap)
