@@ -78,14 +78,24 @@ def check_curvature(c) -> float:
 
 
 def _k(c, like: torch.Tensor) -> torch.Tensor:
-    """geoopt's sectional curvature k = -c as a tensor matching ``like`` (cached: built once per dtype/device)."""
-    return _k_tensor(check_curvature(c), like.dtype, like.device)
+    """geoopt's sectional curvature k = -c as a tensor matching ``like``."""
+    return _scalar(-check_curvature(c), like)
 
 
-@functools.lru_cache(maxsize=64)
-def _k_tensor(c: float, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+def _scalar(value: float, like: torch.Tensor) -> torch.Tensor:
+    """``value`` as a 0-dim tensor of ``like``'s dtype and device, built once (cached).
+
+    A Python number in ``tensor * 2.0`` is wrapped into a double tensor and cast on every call (and
+    again in the backward pass): on the small per-row tensors of the hot path that doubles the cost
+    of each op, so the fused functions below multiply by these cached tensors instead.
+    """
+    return _scalar_tensor(value, like.dtype, like.device)
+
+
+@functools.lru_cache(maxsize=256)
+def _scalar_tensor(value: float, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
     with torch.inference_mode(False):  # a tensor first made under inference mode could not be saved for backward
-        return torch.tensor(-c, dtype=dtype, device=device)
+        return torch.tensor(value, dtype=dtype, device=device)
 
 
 def project(x: torch.Tensor, c=1.0) -> torch.Tensor:
@@ -148,28 +158,34 @@ def _max_radius_fraction(dtype: torch.dtype) -> float:
 
 
 def _expmap0_add_coefficients(v: torch.Tensor, b: torch.Tensor, c) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Per-row (A, B, ‖z‖) with ``z = A v + B b = project(exp_0(v) ⊕_c b)``, from two reductions over v.
+    """Per-row (A, B, √c‖z‖) with ``z = A v + B b = project(exp_0(v) ⊕_c b)``, from two reductions over v.
 
     With ``y = exp_0(v) = a v`` (a = tanh(√c‖v‖)/(√c‖v‖), ‖y‖ capped at geoopt's projection radius),
     eq. 3 gives ``y ⊕ b = ((1 + 2c⟨y,b⟩ + c‖b‖²) y + (1 - c‖y‖²) b) / D`` with
     ``D = 1 + 2c⟨y,b⟩ + c²‖y‖²‖b‖²``, and ``‖y ⊕ b‖² = (‖y‖² + 2⟨y,b⟩ + ‖b‖²) / D``: every inner
-    product is a multiple of ‖v‖² or ⟨v,b⟩, so nothing else is reduced over v.
+    product is a multiple of ‖v‖² or ⟨v,b⟩, so nothing else is reduced over v. These are [..., 1]
+    tensors, so the cost is the number of ops (each with its backward node): written to keep it low.
     """
     c = check_curvature(c)
     sqrt_c, max_frac = math.sqrt(c), _max_radius_fraction(v.dtype)
-    v_norm = v.norm(dim=-1, keepdim=True)
-    if not torch.isfinite(v_norm).all():  # ‖v‖² overflowed: take the norm after scaling
-        v_norm, _ = _norm_and_direction(v)
-    v_norm = v_norm.clamp_min(1e-15)
+    one, max_frac_t = _scalar(1.0, v), _scalar(max_frac, v)
+    # x * x, not x.square(): pow's backward multiplies by a wrapped Python 2 (a cast per call)
+    c_v2 = (v * v).sum(-1, keepdim=True) * _scalar(c, v)
+    if torch.isfinite(c_v2).all():
+        sqrt_c_v = c_v2.clamp_min(1e-30).sqrt()  # clamped before the root: no 0 * inf gradient at v = 0
+    else:  # ‖v‖² overflowed: take the norm after scaling
+        sqrt_c_v = (_norm_and_direction(v)[0] * sqrt_c).clamp_min(1e-15)
     vb = (v @ b).unsqueeze(-1) if b.dim() == 1 else (v * b).sum(-1, keepdim=True)
-    cb2 = c * (b * b).sum(-1, keepdim=True)
-    y_frac = torch.tanh(sqrt_c * v_norm).clamp_max(max_frac)  # √c‖y‖
-    a = y_frac / (sqrt_c * v_norm)
-    cyb2, cy2 = (2 * c) * a * vb, y_frac.square()  # 2c⟨y,b⟩, c‖y‖²
-    den = (1 + cyb2 + cy2 * cb2).clamp_min(1e-15)
-    z_frac = ((cy2 + cyb2 + cb2).clamp_min(0) / den).sqrt()  # √c‖z‖
-    shrink = torch.where(z_frac > max_frac, max_frac / z_frac.clamp_min(1e-15), torch.ones_like(z_frac))
-    return (1 + cyb2 + cb2) * a * (shrink / den), (1 - cy2) * (shrink / den), z_frac * shrink / sqrt_c
+    cb2 = (b * b).sum(-1, keepdim=True) * _scalar(c, b)
+    y_frac = torch.tanh(sqrt_c_v).clamp_max(max_frac)  # √c‖y‖
+    a = y_frac / sqrt_c_v
+    cyb2, cy2 = a * vb * _scalar(2 * c, v), y_frac * y_frac  # 2c⟨y,b⟩, c‖y‖²
+    one_cyb2 = one + cyb2
+    inv_den = torch.addcmul(one_cyb2, cy2, cb2).clamp_min(1e-15).reciprocal()
+    z_frac = ((cy2 + cyb2 + cb2).clamp_min(0) * inv_den).sqrt()  # √c‖z‖ before the projection
+    shrink = max_frac_t / torch.maximum(z_frac, max_frac_t)  # the projection: min(1, max_frac / z_frac)
+    scale = shrink * inv_den
+    return (one_cyb2 + cb2) * a * scale, (one - cy2) * scale, z_frac * shrink
 
 
 def expmap0_add(v: torch.Tensor, b: torch.Tensor, c=1.0) -> torch.Tensor:
@@ -180,8 +196,8 @@ def expmap0_add(v: torch.Tensor, b: torch.Tensor, c=1.0) -> torch.Tensor:
 
 def logmap0_expmap0_add(v: torch.Tensor, b: torch.Tensor, c=1.0) -> torch.Tensor:
     """``log_0(exp_0(v) ⊕_c b)``: equal to ``logmap0(expmap0_add(v, b))``, without a pass to re-measure the norm."""
-    coef_v, coef_b, z_norm = _expmap0_add_coefficients(v, b, c)
-    sqrt_c_z = math.sqrt(check_curvature(c)) * z_norm.clamp_min(1e-15)  # <= the projection radius < 1
+    coef_v, coef_b, sqrt_c_z = _expmap0_add_coefficients(v, b, c)
+    sqrt_c_z = sqrt_c_z.clamp_min(1e-15)  # <= the projection radius < 1
     to_tangent = torch.atanh(sqrt_c_z) / sqrt_c_z
     return torch.addcmul((to_tangent * coef_b) * b, to_tangent * coef_v, v)
 
