@@ -157,8 +157,8 @@ def _max_radius_fraction(dtype: torch.dtype) -> float:
     return 1 - (4e-3 if dtype == torch.float32 else 1e-5)
 
 
-def _expmap0_add_coefficients(v: torch.Tensor, b: torch.Tensor, c) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Per-row (A, B, √c‖z‖) with ``z = A v + B b = project(exp_0(v) ⊕_c b)``, from two reductions over v.
+def _expmap0_add_coefficients(v: torch.Tensor, b: torch.Tensor, c) -> tuple[torch.Tensor, ...]:
+    """Per-row (P, Q, S, √c‖z‖) with ``z = S (P v + Q b) = project(exp_0(v) ⊕_c b)``, from two reductions over v.
 
     With ``y = exp_0(v) = a v`` (a = tanh(√c‖v‖)/(√c‖v‖), ‖y‖ capped at geoopt's projection radius),
     eq. 3 gives ``y ⊕ b = ((1 + 2c⟨y,b⟩ + c‖b‖²) y + (1 - c‖y‖²) b) / D`` with
@@ -184,22 +184,21 @@ def _expmap0_add_coefficients(v: torch.Tensor, b: torch.Tensor, c) -> tuple[torc
     inv_den = torch.addcmul(one_cyb2, cy2, cb2).clamp_min(1e-15).reciprocal()
     z_frac = ((cy2 + cyb2 + cb2).clamp_min(0) * inv_den).sqrt()  # √c‖z‖ before the projection
     shrink = max_frac_t / torch.maximum(z_frac, max_frac_t)  # the projection: min(1, max_frac / z_frac)
-    scale = shrink * inv_den
-    return (one_cyb2 + cb2) * a * scale, (one - cy2) * scale, z_frac * shrink
+    return (one_cyb2 + cb2) * a, one - cy2, shrink * inv_den, z_frac * shrink
 
 
 def expmap0_add(v: torch.Tensor, b: torch.Tensor, c=1.0) -> torch.Tensor:
     """``exp_0(v) ⊕_c b``, projected into the ball: equal to ``mobius_add(expmap0(v), b)``, in fewer passes."""
-    coef_v, coef_b, _ = _expmap0_add_coefficients(v, b, c)
-    return torch.addcmul(coef_b * b, coef_v, v)
+    coef_v, coef_b, scale, _ = _expmap0_add_coefficients(v, b, c)
+    return torch.addcmul((coef_b * scale) * b, coef_v * scale, v)
 
 
 def logmap0_expmap0_add(v: torch.Tensor, b: torch.Tensor, c=1.0) -> torch.Tensor:
     """``log_0(exp_0(v) ⊕_c b)``: equal to ``logmap0(expmap0_add(v, b))``, without a pass to re-measure the norm."""
-    coef_v, coef_b, sqrt_c_z = _expmap0_add_coefficients(v, b, c)
+    coef_v, coef_b, scale, sqrt_c_z = _expmap0_add_coefficients(v, b, c)
     sqrt_c_z = sqrt_c_z.clamp_min(1e-15)  # <= the projection radius < 1
-    to_tangent = torch.atanh(sqrt_c_z) / sqrt_c_z
-    return torch.addcmul((to_tangent * coef_b) * b, to_tangent * coef_v, v)
+    scale = scale * torch.atanh(sqrt_c_z) / sqrt_c_z
+    return torch.addcmul((coef_b * scale) * b, coef_v * scale, v)
 
 
 def transport0(x: torch.Tensor, v: torch.Tensor, c=1.0) -> torch.Tensor:
@@ -238,13 +237,14 @@ def gyromidpoint(x: torch.Tensor, weights: torch.Tensor | None = None, c=1.0) ->
     # an antipode check, ~4x the ops): the Möbius half ½ ⊗ y = tanh(½ artanh(√c‖y‖)) y/(√c‖y‖) is
     # exactly y / (1 + √(1 - c‖y‖²)), and the projection onto geoopt's radius folds into that scale.
     c = check_curvature(c)
-    lam = 2 / (1 - c * x.square().sum(-1, keepdim=True)).clamp_min(1e-15)  # λ_i, [..., n, 1]
+    one, c_t = _scalar(1.0, x), _scalar(c, x)
+    lam = (one - (x * x).sum(-1, keepdim=True) * c_t).clamp_min(1e-15).reciprocal() * _scalar(2.0, x)  # λ_i
     if weights is None:
-        w_lam, w_sum = lam, x.shape[-2]
+        w_lam, w_sum = lam, _scalar(float(x.shape[-2]), x)
     else:
         w_lam, w_sum = weights.unsqueeze(-1) * lam, weights.sum(-1, keepdim=True)
     y = (w_lam * x).sum(-2) / (w_lam.sum(-2) - w_sum).clamp_min(1e-10)  # 2 ⊗ m
-    cy2 = c * y.square().sum(-1, keepdim=True)
-    half = (1 + (1 - cy2).clamp_min(1e-15).sqrt()).reciprocal()
-    cap = _max_radius_fraction(x.dtype) * cy2.clamp_min(1e-30).rsqrt()  # geoopt's projection of y·half
+    cy2 = (y * y).sum(-1, keepdim=True) * c_t
+    half = (one + (one - cy2).clamp_min(1e-15).sqrt()).reciprocal()
+    cap = cy2.clamp_min(1e-30).rsqrt() * _scalar(_max_radius_fraction(x.dtype), x)  # geoopt's projection of y·half
     return y * torch.minimum(half, cap)
