@@ -26,6 +26,7 @@ from torchrl_p2r import P2REncoder
 # (trajectories N, steps T, features F, window W, hidden, embedding d)
 CASES = [
     (64, 32, 16, 4, (32, 32), 4),
+    (64, 50, 102, 10, (64, 64), 8),  # the recipe's default representation step: 2 policies x 32 segments of 50 steps
     (256, 64, 102, 4, (64, 64), 8),  # Overcooked featurized obs (96) ⊕ one-hot action (6)
     (80, 400, 102, 8, (64, 64), 8),  # one representation step: 10 policies x 8 Overcooked episodes of 400 steps
     (1024, 100, 102, 10, (128, 128), 16),
