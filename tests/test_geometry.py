@@ -123,6 +123,18 @@ def test_fused_expmap0_add_gradients_equal_the_composition(c):
     assert torch.autograd.gradcheck(lambda v, b: g.logmap0_expmap0_add(v, b, c), (v, b))
 
 
+@pytest.mark.parametrize("c", [0.5, 2.0])
+@pytest.mark.parametrize("fused", [g.expmap0_add, g.logmap0_expmap0_add])
+def test_fused_expmap0_add_hand_written_backward_passes_gradcheck(c, fused):
+    """The per-row coefficients have a hand-written backward: float64 gradcheck, with a shared bias and a
+    per-row one, small and large tangent vectors (the latter saturate and hit the projection radius)."""
+    gen = torch.Generator().manual_seed(24)
+    for v_scale in (0.3, 4.0):
+        v = (torch.randn(6, 2, 3, dtype=torch.float64, generator=gen) * v_scale).requires_grad_()
+        for b in (ball_points(1, 3, c, max_radius=0.9, seed=25)[0], ball_points(12, 3, c, max_radius=0.95, seed=26).reshape(6, 2, 3)):
+            assert torch.autograd.gradcheck(lambda v, b: fused(v, b, c), (v, b.clone().requires_grad_()))
+
+
 @pytest.mark.parametrize("scale", [0.0, 1.0, 1e4, 1e30])
 def test_fused_expmap0_add_float32_edge_cases(scale):
     v = torch.randn(16, 4, generator=torch.Generator().manual_seed(20)) * scale

@@ -157,48 +157,118 @@ def _max_radius_fraction(dtype: torch.dtype) -> float:
     return 1 - (4e-3 if dtype == torch.float32 else 1e-5)
 
 
-def _expmap0_add_coefficients(v: torch.Tensor, b: torch.Tensor, c) -> tuple[torch.Tensor, ...]:
-    """Per-row (P, Q, S, √c‖z‖) with ``z = S (P v + Q b) = project(exp_0(v) ⊕_c b)``, from two reductions over v.
+class _MobiusLayerCoefficients(torch.autograd.Function):
+    """Per-row (α, β) with ``α v + β b = project(exp_0(v) ⊕_c b)`` (or its ``log_0``), from √c‖v‖, ⟨v,b⟩, c‖b‖².
 
     With ``y = exp_0(v) = a v`` (a = tanh(√c‖v‖)/(√c‖v‖), ‖y‖ capped at geoopt's projection radius),
     eq. 3 gives ``y ⊕ b = ((1 + 2c⟨y,b⟩ + c‖b‖²) y + (1 - c‖y‖²) b) / D`` with
     ``D = 1 + 2c⟨y,b⟩ + c²‖y‖²‖b‖²``, and ``‖y ⊕ b‖² = (‖y‖² + 2⟨y,b⟩ + ‖b‖²) / D``: every inner
-    product is a multiple of ‖v‖² or ⟨v,b⟩, so nothing else is reduced over v. These are [..., 1]
-    tensors, so the cost is the number of ops (each with its backward node): written to keep it low.
+    product is a multiple of ‖v‖² or ⟨v,b⟩, so nothing else is reduced over v. The inputs and outputs
+    are [..., 1] tensors, where an op costs its dispatch, not its arithmetic: as a plain autograd graph
+    this was ~35 nodes per layer, so the forward runs unrecorded and the backward is the chain rule of
+    the forward written out step by step in reverse (gradcheck'd in the tests). Clamps pass the
+    gradient where autograd's do (clamp_min: x >= min, clamp_max: x <= max). Constants are cached
+    0-dim tensors (see :func:`_scalar`) and masks are applied with ``where``, so no op casts.
     """
+
+    @staticmethod
+    def forward(ctx, sqrt_c_v, vb, cb2, c: float, max_frac: float, to_tangent: bool):
+        one, max_frac_t = _scalar(1.0, vb), _scalar(max_frac, vb)
+        t = torch.tanh(sqrt_c_v)
+        y = t.clamp_max(max_frac)  # √c‖y‖
+        a = y / sqrt_c_v
+        cy2, cyb2 = y * y, (a * vb).mul_(_scalar(2 * c, vb))  # c‖y‖², 2c⟨y,b⟩
+        one_cyb2 = cyb2 + one
+        den = torch.addcmul(one_cyb2, cy2, cb2)
+        inv_den = den.clamp_min(1e-15).reciprocal_()
+        z2 = (cy2 + cyb2).add_(cb2)
+        z_frac = z2.clamp_min(0).mul_(inv_den).sqrt_()  # √c‖z‖ before the projection
+        z_cap = z_frac.clamp_min(max_frac)
+        shrink = max_frac_t / z_cap  # the projection: min(1, max_frac / z_frac)
+        coef_v_pre = one_cyb2 + cb2
+        coef_v, coef_b = coef_v_pre * a, one - cy2
+        scale = shrink * inv_den
+        if to_tangent:  # log_0: times artanh(√c‖z‖)/(√c‖z‖), with √c‖z‖ <= the projection radius < 1
+            zs = z_frac * shrink
+            zs_c = zs.clamp_min(1e-15)
+            log_factor = torch.atanh(zs_c).div_(zs_c)
+            out_scale = scale * log_factor
+        else:
+            zs = zs_c = log_factor = None
+            out_scale = scale
+        ctx.save_for_backward(
+            sqrt_c_v, vb, cb2, t, y, a, cy2, den, inv_den, z2, z_frac, z_cap, shrink,
+            coef_v_pre, coef_v, coef_b, scale, zs, zs_c, log_factor, out_scale,
+        )
+        ctx.constants = (c, max_frac)
+        return coef_v * out_scale, coef_b * out_scale
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, g_alpha, g_beta):
+        (sqrt_c_v, vb, cb2, t, y, a, cy2, den, inv_den, z2, z_frac, z_cap, shrink,
+         coef_v_pre, coef_v, coef_b, scale, zs, zs_c, log_factor, out_scale) = ctx.saved_tensors
+        c, max_frac = ctx.constants
+        one, zero, two, two_c = (_scalar(value, vb) for value in (1.0, 0.0, 2.0, 2 * c))
+        g_coef_v, g_coef_b = g_alpha * out_scale, g_beta * out_scale
+        g_out_scale = torch.addcmul(g_alpha * coef_v, g_beta, coef_b)
+        if zs is not None:
+            g_scale = g_out_scale * log_factor
+            # d/dx (artanh(x)/x) = (1/(1 - x²) - artanh(x)/x) / x
+            d_log_factor = torch.addcmul(one, zs_c, zs_c, value=-1).reciprocal_().sub_(log_factor).div_(zs_c)
+            g_zs = torch.where(zs >= 1e-15, (g_out_scale * scale).mul_(d_log_factor), zero)
+            g_z_frac, g_shrink = g_zs * shrink, torch.addcmul(g_zs * z_frac, g_scale, inv_den)
+        else:
+            g_scale = g_out_scale
+            g_z_frac, g_shrink = None, g_scale * inv_den
+        g_inv_den = g_scale * shrink
+        # shrink = max_frac / z_cap, z_cap = max(z_frac, max_frac)
+        g_cap = torch.where(z_frac >= max_frac, (g_shrink * shrink).div_(z_cap).neg_(), zero)
+        g_z_frac = g_cap if g_z_frac is None else g_z_frac.add_(g_cap)
+        # z_frac = sqrt(max(z2, 0) * inv_den)
+        g_zz = g_z_frac.div_(z_frac).div_(two)
+        g_z2 = torch.where(z2 >= 0, g_zz * inv_den, zero)
+        g_inv_den.addcmul_(g_zz, z2.clamp_min(0))
+        g_den = torch.where(den >= 1e-15, (g_inv_den * inv_den).mul_(inv_den).neg_(), zero)
+        # den = one_cyb2 + cy2 cb2, z2 = cy2 + cyb2 + cb2, coef_v = (one_cyb2 + cb2) a, coef_b = 1 - cy2
+        g_coef_v_pre = g_coef_v * a
+        g_a = g_coef_v.mul_(coef_v_pre)
+        g_cyb2 = (g_coef_v_pre + g_den).add_(g_z2)
+        g_cy2 = torch.addcmul(g_z2, g_den, cb2).sub_(g_coef_b)
+        g_cb2 = torch.addcmul(g_coef_v_pre, g_den, cy2).add_(g_z2)
+        # cyb2 = 2c a vb, cy2 = y², a = y / sqrt_c_v, y = min(tanh(sqrt_c_v), max_frac)
+        g_a.addcmul_(g_cyb2, vb, value=2 * c)
+        g_vb = (g_cyb2 * a).mul_(two_c)
+        g_y = (g_cy2 * y).mul_(two).addcdiv_(g_a, sqrt_c_v)
+        g_t = torch.where(t <= max_frac, torch.addcmul(one, t, t, value=-1).mul_(g_y), zero)
+        g_sqrt_c_v = (g_a * a).div_(sqrt_c_v).neg_().add_(g_t)
+        return g_sqrt_c_v, g_vb, g_cb2.sum_to_size(cb2.shape), None, None, None
+
+
+def _layer_coefficients(v: torch.Tensor, b: torch.Tensor, c, to_tangent: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-row (α, β) of :class:`_MobiusLayerCoefficients`, after the three reductions over v and b."""
     c = check_curvature(c)
-    sqrt_c, max_frac = math.sqrt(c), _max_radius_fraction(v.dtype)
-    one, max_frac_t = _scalar(1.0, v), _scalar(max_frac, v)
     # x * x, not x.square(): pow's backward multiplies by a wrapped Python 2 (a cast per call)
     c_v2 = (v * v).sum(-1, keepdim=True) * _scalar(c, v)
     if torch.isfinite(c_v2).all():
         sqrt_c_v = c_v2.clamp_min(1e-30).sqrt()  # clamped before the root: no 0 * inf gradient at v = 0
     else:  # ‖v‖² overflowed: take the norm after scaling
-        sqrt_c_v = (_norm_and_direction(v)[0] * sqrt_c).clamp_min(1e-15)
+        sqrt_c_v = (_norm_and_direction(v)[0] * math.sqrt(c)).clamp_min(1e-15)
     vb = (v @ b).unsqueeze(-1) if b.dim() == 1 else (v * b).sum(-1, keepdim=True)
     cb2 = (b * b).sum(-1, keepdim=True) * _scalar(c, b)
-    y_frac = torch.tanh(sqrt_c_v).clamp_max(max_frac)  # √c‖y‖
-    a = y_frac / sqrt_c_v
-    cyb2, cy2 = a * vb * _scalar(2 * c, v), y_frac * y_frac  # 2c⟨y,b⟩, c‖y‖²
-    one_cyb2 = one + cyb2
-    inv_den = torch.addcmul(one_cyb2, cy2, cb2).clamp_min(1e-15).reciprocal()
-    z_frac = ((cy2 + cyb2 + cb2).clamp_min(0) * inv_den).sqrt()  # √c‖z‖ before the projection
-    shrink = max_frac_t / torch.maximum(z_frac, max_frac_t)  # the projection: min(1, max_frac / z_frac)
-    return (one_cyb2 + cb2) * a, one - cy2, shrink * inv_den, z_frac * shrink
+    return _MobiusLayerCoefficients.apply(sqrt_c_v, vb, cb2, c, _max_radius_fraction(v.dtype), to_tangent)
 
 
 def expmap0_add(v: torch.Tensor, b: torch.Tensor, c=1.0) -> torch.Tensor:
     """``exp_0(v) ⊕_c b``, projected into the ball: equal to ``mobius_add(expmap0(v), b)``, in fewer passes."""
-    coef_v, coef_b, scale, _ = _expmap0_add_coefficients(v, b, c)
-    return torch.addcmul((coef_b * scale) * b, coef_v * scale, v)
+    alpha, beta = _layer_coefficients(v, b, c, to_tangent=False)
+    return torch.addcmul(beta * b, alpha, v)
 
 
 def logmap0_expmap0_add(v: torch.Tensor, b: torch.Tensor, c=1.0) -> torch.Tensor:
     """``log_0(exp_0(v) ⊕_c b)``: equal to ``logmap0(expmap0_add(v, b))``, without a pass to re-measure the norm."""
-    coef_v, coef_b, scale, sqrt_c_z = _expmap0_add_coefficients(v, b, c)
-    sqrt_c_z = sqrt_c_z.clamp_min(1e-15)  # <= the projection radius < 1
-    scale = scale * torch.atanh(sqrt_c_z) / sqrt_c_z
-    return torch.addcmul((coef_b * scale) * b, coef_v * scale, v)
+    alpha, beta = _layer_coefficients(v, b, c, to_tangent=True)
+    return torch.addcmul(beta * b, alpha, v)
 
 
 def transport0(x: torch.Tensor, v: torch.Tensor, c=1.0) -> torch.Tensor:
