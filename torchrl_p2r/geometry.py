@@ -158,7 +158,7 @@ def _max_radius_fraction(dtype: torch.dtype) -> float:
 
 
 class _MobiusLayerCoefficients(torch.autograd.Function):
-    """Per-row (α, β) with ``α v + β b = project(exp_0(v) ⊕_c b)`` (or its ``log_0``), from √c‖v‖, ⟨v,b⟩, c‖b‖².
+    """Per-row (α, β) with ``α v + β b = project(exp_0(v) ⊕_c b)`` (or its ``log_0``), from ‖v‖², ⟨v,b⟩, ‖b‖².
 
     With ``y = exp_0(v) = a v`` (a = tanh(√c‖v‖)/(√c‖v‖), ‖y‖ capped at geoopt's projection radius),
     eq. 3 gives ``y ⊕ b = ((1 + 2c⟨y,b⟩ + c‖b‖²) y + (1 - c‖y‖²) b) / D`` with
@@ -169,11 +169,16 @@ class _MobiusLayerCoefficients(torch.autograd.Function):
     the forward written out step by step in reverse (gradcheck'd in the tests). Clamps pass the
     gradient where autograd's do (clamp_min: x >= min, clamp_max: x <= max). Constants are cached
     0-dim tensors (see :func:`_scalar`) and masks are applied with ``where``, so no op casts.
+    When ‖v‖² overflowed, the caller passes √c‖v‖ (measured after scaling) instead, with ``is_norm``.
     """
 
     @staticmethod
-    def forward(ctx, sqrt_c_v, vb, cb2, c: float, max_frac: float, to_tangent: bool):
-        one, max_frac_t = _scalar(1.0, vb), _scalar(max_frac, vb)
+    def forward(ctx, v2, vb, b2, c: float, max_frac: float, to_tangent: bool, is_norm: bool):
+        one, max_frac_t, c_t = _scalar(1.0, vb), _scalar(max_frac, vb), _scalar(c, vb)
+        # clamped before the root: no 0 * inf gradient at v = 0
+        c_v2 = None if is_norm else v2 * c_t
+        sqrt_c_v = v2 if is_norm else c_v2.clamp_min(1e-30).sqrt_()
+        cb2 = b2 * c_t
         t = torch.tanh(sqrt_c_v)
         y = t.clamp_max(max_frac)  # √c‖y‖
         a = y / sqrt_c_v
@@ -197,19 +202,19 @@ class _MobiusLayerCoefficients(torch.autograd.Function):
             zs = zs_c = log_factor = None
             out_scale = scale
         ctx.save_for_backward(
-            sqrt_c_v, vb, cb2, t, y, a, cy2, den, inv_den, z2, z_frac, z_cap, shrink,
+            c_v2, sqrt_c_v, vb, cb2, t, y, a, cy2, den, inv_den, z2, z_frac, z_cap, shrink,
             coef_v_pre, coef_v, coef_b, scale, zs, zs_c, log_factor, out_scale,
         )
-        ctx.constants = (c, max_frac)
+        ctx.constants = (c, max_frac, is_norm)
         return coef_v * out_scale, coef_b * out_scale
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, g_alpha, g_beta):
-        (sqrt_c_v, vb, cb2, t, y, a, cy2, den, inv_den, z2, z_frac, z_cap, shrink,
+        (c_v2, sqrt_c_v, vb, cb2, t, y, a, cy2, den, inv_den, z2, z_frac, z_cap, shrink,
          coef_v_pre, coef_v, coef_b, scale, zs, zs_c, log_factor, out_scale) = ctx.saved_tensors
-        c, max_frac = ctx.constants
-        one, zero, two, two_c = (_scalar(value, vb) for value in (1.0, 0.0, 2.0, 2 * c))
+        c, max_frac, is_norm = ctx.constants
+        one, zero, two, c_t, half_c, two_c = (_scalar(value, vb) for value in (1.0, 0.0, 2.0, c, c / 2, 2 * c))
         g_coef_v, g_coef_b = g_alpha * out_scale, g_beta * out_scale
         g_out_scale = torch.addcmul(g_alpha * coef_v, g_beta, coef_b)
         if zs is not None:
@@ -242,21 +247,25 @@ class _MobiusLayerCoefficients(torch.autograd.Function):
         g_y = (g_cy2 * y).mul_(two).addcdiv_(g_a, sqrt_c_v)
         g_t = torch.where(t <= max_frac, torch.addcmul(one, t, t, value=-1).mul_(g_y), zero)
         g_sqrt_c_v = (g_a * a).div_(sqrt_c_v).neg_().add_(g_t)
-        return g_sqrt_c_v, g_vb, g_cb2.sum_to_size(cb2.shape), None, None, None
+        if is_norm:
+            g_v2 = g_sqrt_c_v
+        else:  # sqrt_c_v = √(max(c v2, 1e-30))
+            g_v2 = torch.where(c_v2 >= 1e-30, g_sqrt_c_v.div_(sqrt_c_v).mul_(half_c), zero)
+        return g_v2, g_vb, g_cb2.mul_(c_t).sum_to_size(cb2.shape), None, None, None, None
 
 
 def _layer_coefficients(v: torch.Tensor, b: torch.Tensor, c, to_tangent: bool) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-row (α, β) of :class:`_MobiusLayerCoefficients`, after the three reductions over v and b."""
     c = check_curvature(c)
     # x * x, not x.square(): pow's backward multiplies by a wrapped Python 2 (a cast per call)
-    c_v2 = (v * v).sum(-1, keepdim=True) * _scalar(c, v)
-    if torch.isfinite(c_v2).all():
-        sqrt_c_v = c_v2.clamp_min(1e-30).sqrt()  # clamped before the root: no 0 * inf gradient at v = 0
-    else:  # ‖v‖² overflowed: take the norm after scaling
-        sqrt_c_v = (_norm_and_direction(v)[0] * math.sqrt(c)).clamp_min(1e-15)
+    v2 = (v * v).sum(-1, keepdim=True)
+    # amax of numbers >= 0 is finite exactly when all are (a NaN propagates): one reduction, not isfinite + all
+    is_norm = not math.isfinite(v2.detach().amax().item() * c) if v2.numel() else False
+    if is_norm:  # ‖v‖² overflowed: take the norm after scaling
+        v2 = (_norm_and_direction(v)[0] * math.sqrt(c)).clamp_min(1e-15)
     vb = (v @ b).unsqueeze(-1) if b.dim() == 1 else (v * b).sum(-1, keepdim=True)
-    cb2 = (b * b).sum(-1, keepdim=True) * _scalar(c, b)
-    return _MobiusLayerCoefficients.apply(sqrt_c_v, vb, cb2, c, _max_radius_fraction(v.dtype), to_tangent)
+    b2 = (b * b).sum(-1, keepdim=True)
+    return _MobiusLayerCoefficients.apply(v2, vb, b2, c, _max_radius_fraction(v.dtype), to_tangent, is_norm)
 
 
 def expmap0_add(v: torch.Tensor, b: torch.Tensor, c=1.0) -> torch.Tensor:
