@@ -214,27 +214,29 @@ class _MobiusLayerCoefficients(torch.autograd.Function):
         (c_v2, sqrt_c_v, vb, cb2, t, y, a, cy2, den, inv_den, z2, z_frac, z_cap, shrink,
          coef_v_pre, coef_v, coef_b, scale, zs, zs_c, log_factor, out_scale) = ctx.saved_tensors
         c, max_frac, is_norm = ctx.constants
-        one, zero, two, c_t, half_c, two_c = (_scalar(value, vb) for value in (1.0, 0.0, 2.0, c, c / 2, 2 * c))
+        # comparing with a Python number would wrap and cast it on every call
+        one, zero, two, tiny, max_frac_t = (_scalar(value, vb) for value in (1.0, 0.0, 2.0, 1e-15, max_frac))
+        c_t, half_c, two_c = (_scalar(value, vb) for value in (c, c / 2, 2 * c))
         g_coef_v, g_coef_b = g_alpha * out_scale, g_beta * out_scale
         g_out_scale = torch.addcmul(g_alpha * coef_v, g_beta, coef_b)
         if zs is not None:
             g_scale = g_out_scale * log_factor
             # d/dx (artanh(x)/x) = (1/(1 - x²) - artanh(x)/x) / x
             d_log_factor = torch.addcmul(one, zs_c, zs_c, value=-1).reciprocal_().sub_(log_factor).div_(zs_c)
-            g_zs = torch.where(zs >= 1e-15, (g_out_scale * scale).mul_(d_log_factor), zero)
+            g_zs = torch.where(zs >= tiny, (g_out_scale * scale).mul_(d_log_factor), zero)
             g_z_frac, g_shrink = g_zs * shrink, torch.addcmul(g_zs * z_frac, g_scale, inv_den)
         else:
             g_scale = g_out_scale
             g_z_frac, g_shrink = None, g_scale * inv_den
         g_inv_den = g_scale * shrink
         # shrink = max_frac / z_cap, z_cap = max(z_frac, max_frac)
-        g_cap = torch.where(z_frac >= max_frac, (g_shrink * shrink).div_(z_cap).neg_(), zero)
+        g_cap = torch.where(z_frac >= max_frac_t, (g_shrink * shrink).div_(z_cap).neg_(), zero)
         g_z_frac = g_cap if g_z_frac is None else g_z_frac.add_(g_cap)
         # z_frac = sqrt(max(z2, 0) * inv_den)
         g_zz = g_z_frac.div_(z_frac).div_(two)
-        g_z2 = torch.where(z2 >= 0, g_zz * inv_den, zero)
+        g_z2 = torch.where(z2 >= zero, g_zz * inv_den, zero)
         g_inv_den.addcmul_(g_zz, z2.clamp_min(0))
-        g_den = torch.where(den >= 1e-15, (g_inv_den * inv_den).mul_(inv_den).neg_(), zero)
+        g_den = torch.where(den >= tiny, (g_inv_den * inv_den).mul_(inv_den).neg_(), zero)
         # den = one_cyb2 + cy2 cb2, z2 = cy2 + cyb2 + cb2, coef_v = (one_cyb2 + cb2) a, coef_b = 1 - cy2
         g_coef_v_pre = g_coef_v * a
         g_a = g_coef_v.mul_(coef_v_pre)
@@ -245,12 +247,12 @@ class _MobiusLayerCoefficients(torch.autograd.Function):
         g_a.addcmul_(g_cyb2, vb, value=2 * c)
         g_vb = (g_cyb2 * a).mul_(two_c)
         g_y = (g_cy2 * y).mul_(two).addcdiv_(g_a, sqrt_c_v)
-        g_t = torch.where(t <= max_frac, torch.addcmul(one, t, t, value=-1).mul_(g_y), zero)
+        g_t = torch.where(t <= max_frac_t, torch.addcmul(one, t, t, value=-1).mul_(g_y), zero)
         g_sqrt_c_v = (g_a * a).div_(sqrt_c_v).neg_().add_(g_t)
         if is_norm:
             g_v2 = g_sqrt_c_v
         else:  # sqrt_c_v = √(max(c v2, 1e-30))
-            g_v2 = torch.where(c_v2 >= 1e-30, g_sqrt_c_v.div_(sqrt_c_v).mul_(half_c), zero)
+            g_v2 = torch.where(c_v2 >= _scalar(1e-30, vb), g_sqrt_c_v.div_(sqrt_c_v).mul_(half_c), zero)
         return g_v2, g_vb, g_cb2.mul_(c_t).sum_to_size(cb2.shape), None, None, None, None
 
 
