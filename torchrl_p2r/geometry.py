@@ -157,28 +157,34 @@ def _max_radius_fraction(dtype: torch.dtype) -> float:
     return 1 - (4e-3 if dtype == torch.float32 else 1e-5)
 
 
-class _MobiusLayerCoefficients(torch.autograd.Function):
-    """Per-row (α, β) with ``α v + β b = project(exp_0(v) ⊕_c b)`` (or its ``log_0``), from ‖v‖², ⟨v,b⟩, ‖b‖².
+class _MobiusLayer(torch.autograd.Function):
+    """``project(exp_0(v) ⊕_c b)`` (or its ``log_0``) as ``α v + β b``, with per-row α, β from ‖v‖², ⟨v,b⟩, ‖b‖².
 
     With ``y = exp_0(v) = a v`` (a = tanh(√c‖v‖)/(√c‖v‖), ‖y‖ capped at geoopt's projection radius),
     eq. 3 gives ``y ⊕ b = ((1 + 2c⟨y,b⟩ + c‖b‖²) y + (1 - c‖y‖²) b) / D`` with
     ``D = 1 + 2c⟨y,b⟩ + c²‖y‖²‖b‖²``, and ``‖y ⊕ b‖² = (‖y‖² + 2⟨y,b⟩ + ‖b‖²) / D``: every inner
-    product is a multiple of ‖v‖² or ⟨v,b⟩, so nothing else is reduced over v. The inputs and outputs
-    are [..., 1] tensors, where an op costs its dispatch, not its arithmetic: as a plain autograd graph
-    this was ~35 nodes per layer, so the forward runs unrecorded and the backward is the chain rule of
-    the forward written out step by step in reverse (gradcheck'd in the tests). Clamps pass the
-    gradient where autograd's do (clamp_min: x >= min, clamp_max: x <= max). Constants are cached
-    0-dim tensors (see :func:`_scalar`) and masks are applied with ``where``, so no op casts.
-    When ‖v‖² overflowed, the caller passes √c‖v‖ (measured after scaling) instead, with ``is_norm``.
+    product is a multiple of ‖v‖² or ⟨v,b⟩, so nothing else is reduced over v. The per-row math runs on
+    [..., 1] tensors, where an op costs its dispatch, not its arithmetic: as a plain autograd graph a layer
+    was ~45 nodes, so the forward runs unrecorded and the backward is the chain rule of the forward
+    written out step by step in reverse (gradcheck'd in the tests). Clamps pass the gradient where
+    autograd's do (clamp_min: x >= min, clamp_max: x <= max). Constants are cached 0-dim tensors (see
+    :func:`_scalar`) and masks are applied with ``where``, so no op casts. When ‖v‖² overflows, √c‖v‖ is
+    measured after scaling (as in :func:`expmap0`).
     """
 
     @staticmethod
-    def forward(ctx, v2, vb, b2, c: float, max_frac: float, to_tangent: bool, is_norm: bool):
-        one, max_frac_t, c_t = _scalar(1.0, vb), _scalar(max_frac, vb), _scalar(c, vb)
-        # clamped before the root: no 0 * inf gradient at v = 0
-        c_v2 = None if is_norm else v2 * c_t
-        sqrt_c_v = v2 if is_norm else c_v2.clamp_min(1e-30).sqrt_()
-        cb2 = b2 * c_t
+    def forward(ctx, v, b, c: float, max_frac: float, to_tangent: bool):
+        one, max_frac_t, c_t = _scalar(1.0, v), _scalar(max_frac, v), _scalar(c, v)
+        c_v2 = (v * v).sum(-1, keepdim=True).mul_(c_t)
+        # amax of numbers >= 0 is finite exactly when all are (a NaN propagates): one reduction, not isfinite + all
+        direction = None
+        if c_v2.numel() and not math.isfinite(c_v2.amax().item()):  # ‖v‖² overflowed: the norm after scaling
+            norm, direction = _norm_and_direction(v)
+            sqrt_c_v = (norm * math.sqrt(c)).clamp_min_(1e-15)
+        else:
+            sqrt_c_v = c_v2.clamp_min(1e-30).sqrt_()  # clamped before the root: no 0 * inf gradient at v = 0
+        vb = (v @ b).unsqueeze(-1) if b.dim() == 1 else (v * b).sum(-1, keepdim=True)
+        cb2 = (b * b).sum(-1, keepdim=True).mul_(c_t)
         t = torch.tanh(sqrt_c_v)
         y = t.clamp_max(max_frac)  # √c‖y‖
         a = y / sqrt_c_v
@@ -201,22 +207,25 @@ class _MobiusLayerCoefficients(torch.autograd.Function):
         else:
             zs = zs_c = log_factor = None
             out_scale = scale
+        alpha, beta = coef_v * out_scale, coef_b * out_scale
         ctx.save_for_backward(
-            c_v2, sqrt_c_v, vb, cb2, t, y, a, cy2, den, inv_den, z2, z_frac, z_cap, shrink,
+            v, b, alpha, beta, direction, c_v2, sqrt_c_v, vb, cb2, t, y, a, cy2, den, inv_den, z2, z_frac, z_cap, shrink,
             coef_v_pre, coef_v, coef_b, scale, zs, zs_c, log_factor, out_scale,
         )
-        ctx.constants = (c, max_frac, is_norm)
-        return coef_v * out_scale, coef_b * out_scale
+        ctx.constants = (c, max_frac)
+        return torch.addcmul(beta * b, alpha, v)
 
     @staticmethod
     @torch.autograd.function.once_differentiable
-    def backward(ctx, g_alpha, g_beta):
-        (c_v2, sqrt_c_v, vb, cb2, t, y, a, cy2, den, inv_den, z2, z_frac, z_cap, shrink,
+    def backward(ctx, g_out):
+        (v, b, alpha, beta, direction, c_v2, sqrt_c_v, vb, cb2, t, y, a, cy2, den, inv_den, z2, z_frac, z_cap, shrink,
          coef_v_pre, coef_v, coef_b, scale, zs, zs_c, log_factor, out_scale) = ctx.saved_tensors
-        c, max_frac, is_norm = ctx.constants
+        c, max_frac = ctx.constants
+        g_alpha = (g_out * v).sum(-1, keepdim=True)
+        g_beta = (g_out @ b).unsqueeze(-1) if b.dim() == 1 else (g_out * b).sum(-1, keepdim=True)
         # comparing with a Python number would wrap and cast it on every call
         one, zero, two, tiny, max_frac_t = (_scalar(value, vb) for value in (1.0, 0.0, 2.0, 1e-15, max_frac))
-        c_t, half_c, two_c = (_scalar(value, vb) for value in (c, c / 2, 2 * c))
+        c_t, two_c = _scalar(c, vb), _scalar(2 * c, vb)
         g_coef_v, g_coef_b = g_alpha * out_scale, g_beta * out_scale
         g_out_scale = torch.addcmul(g_alpha * coef_v, g_beta, coef_b)
         if zs is not None:
@@ -249,37 +258,29 @@ class _MobiusLayerCoefficients(torch.autograd.Function):
         g_y = (g_cy2 * y).mul_(two).addcdiv_(g_a, sqrt_c_v)
         g_t = torch.where(t <= max_frac_t, torch.addcmul(one, t, t, value=-1).mul_(g_y), zero)
         g_sqrt_c_v = (g_a * a).div_(sqrt_c_v).neg_().add_(g_t)
-        if is_norm:
-            g_v2 = g_sqrt_c_v
-        else:  # sqrt_c_v = √(max(c v2, 1e-30))
-            g_v2 = torch.where(c_v2 >= _scalar(1e-30, vb), g_sqrt_c_v.div_(sqrt_c_v).mul_(half_c), zero)
-        return g_v2, g_vb, g_cb2.mul_(c_t).sum_to_size(cb2.shape), None, None, None, None
-
-
-def _layer_coefficients(v: torch.Tensor, b: torch.Tensor, c, to_tangent: bool) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-row (α, β) of :class:`_MobiusLayerCoefficients`, after the three reductions over v and b."""
-    c = check_curvature(c)
-    # x * x, not x.square(): pow's backward multiplies by a wrapped Python 2 (a cast per call)
-    v2 = (v * v).sum(-1, keepdim=True)
-    # amax of numbers >= 0 is finite exactly when all are (a NaN propagates): one reduction, not isfinite + all
-    is_norm = not math.isfinite(v2.detach().amax().item() * c) if v2.numel() else False
-    if is_norm:  # ‖v‖² overflowed: take the norm after scaling
-        v2 = (_norm_and_direction(v)[0] * math.sqrt(c)).clamp_min(1e-15)
-    vb = (v @ b).unsqueeze(-1) if b.dim() == 1 else (v * b).sum(-1, keepdim=True)
-    b2 = (b * b).sum(-1, keepdim=True)
-    return _MobiusLayerCoefficients.apply(v2, vb, b2, c, _max_radius_fraction(v.dtype), to_tangent, is_norm)
+        # out = α v + β b; vb = ⟨v, b⟩, cb2 = c‖b‖²
+        g_v = g_b = None
+        if ctx.needs_input_grad[0]:
+            if direction is not None:  # sqrt_c_v = max(√c‖v‖, 1e-15), d‖v‖/dv = v/‖v‖
+                g_norm = torch.where(sqrt_c_v >= tiny, g_sqrt_c_v.mul_(_scalar(math.sqrt(c), v)), zero)
+                g_v = torch.addcmul(g_out * alpha, g_norm, direction)
+            else:  # sqrt_c_v = √(max(c‖v‖², 1e-30))
+                g_c_v2 = torch.where(c_v2 >= _scalar(1e-30, v), g_sqrt_c_v.div_(sqrt_c_v).mul_(c_t), zero)
+                g_v = torch.addcmul(g_out * alpha, g_c_v2, v)
+            g_v.addcmul_(g_vb, b)
+        if ctx.needs_input_grad[1]:
+            g_b = torch.addcmul(g_out * beta, g_vb, v).addcmul_(g_cb2.mul_(two_c), b).sum_to_size(b.shape)
+        return g_v, g_b, None, None, None
 
 
 def expmap0_add(v: torch.Tensor, b: torch.Tensor, c=1.0) -> torch.Tensor:
     """``exp_0(v) ⊕_c b``, projected into the ball: equal to ``mobius_add(expmap0(v), b)``, in fewer passes."""
-    alpha, beta = _layer_coefficients(v, b, c, to_tangent=False)
-    return torch.addcmul(beta * b, alpha, v)
+    return _MobiusLayer.apply(v, b, check_curvature(c), _max_radius_fraction(v.dtype), False)
 
 
 def logmap0_expmap0_add(v: torch.Tensor, b: torch.Tensor, c=1.0) -> torch.Tensor:
     """``log_0(exp_0(v) ⊕_c b)``: equal to ``logmap0(expmap0_add(v, b))``, without a pass to re-measure the norm."""
-    alpha, beta = _layer_coefficients(v, b, c, to_tangent=True)
-    return torch.addcmul(beta * b, alpha, v)
+    return _MobiusLayer.apply(v, b, check_curvature(c), _max_radius_fraction(v.dtype), True)
 
 
 def transport0(x: torch.Tensor, v: torch.Tensor, c=1.0) -> torch.Tensor:
