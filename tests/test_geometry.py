@@ -260,3 +260,34 @@ def test_gyromidpoint_gradient_at_the_origin():
     assert (m == 0).all()
     m.sum().backward()
     assert torch.isfinite(p.grad).all()
+
+
+def gyromidpoint_by_autograd(x, weights, c):
+    """The closed form of geometry.gyromidpoint as plain torch ops, differentiated by autograd."""
+    lam = 2 / (1 - c * (x * x).sum(-1, keepdim=True)).clamp_min(1e-15)
+    w_lam, w_sum = (lam, x.shape[-2]) if weights is None else (weights.unsqueeze(-1) * lam, weights.sum(-1, keepdim=True))
+    y = (w_lam * x).sum(-2) / (w_lam.sum(-2) - w_sum).clamp_min(1e-10)
+    cy2 = c * (y * y).sum(-1, keepdim=True)
+    return y * torch.minimum(1 / (1 + (1 - cy2).clamp_min(1e-15).sqrt()), (1 - 1e-5) / cy2.clamp_min(1e-30).sqrt())
+
+
+@pytest.mark.parametrize("c", [0.5, 2.0])
+def test_gyromidpoint_hand_written_backward(c):
+    """The gyromidpoint's written-out backward: float64 gradcheck with and without weights inside the ball,
+    and, where the midpoint lands on the projection radius (too ill-conditioned for finite differences),
+    the same gradients as autograd through the closed form."""
+    x = ball_points(12, 3, c, max_radius=0.6, seed=27).reshape(4, 3, 3).requires_grad_()
+    weights = (torch.rand(4, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(27)) + 0.1).requires_grad_()
+    assert torch.autograd.gradcheck(lambda x: g.gyromidpoint(x, None, c), (x,))
+    assert torch.autograd.gradcheck(lambda x, w: g.gyromidpoint(x, w, c), (x, weights))
+    # all points within 1e-7 of one point at √c‖x‖ = 0.999997: the midpoint is capped at the radius 1 - 1e-5
+    spot = torch.tensor([0.999997, 0.0, 0.0], dtype=torch.float64)
+    x = ((ball_points(12, 3, 1.0, seed=28).reshape(4, 3, 3) * 1e-7 + spot) / math.sqrt(c)).requires_grad_()
+    r = torch.randn(4, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(29))
+    for w in (weights, None):
+        m = g.gyromidpoint(x, w, c)
+        assert (math.sqrt(c) * m.norm(dim=-1) > 1 - 1.1e-5).all()  # the cap is what is tested
+        got = torch.autograd.grad((m * r).sum(), [x] + ([w] if w is not None else []))
+        want = torch.autograd.grad((gyromidpoint_by_autograd(x, w, c) * r).sum(), [x] + ([w] if w is not None else []))
+        for a, b in zip(got, want):
+            torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-12)

@@ -303,6 +303,70 @@ def pairwise_dist(x: torch.Tensor, c=1.0) -> torch.Tensor:
     return dist(x.unsqueeze(-2), x.unsqueeze(-3), c)
 
 
+class _Gyromidpoint(torch.autograd.Function):
+    """:func:`gyromidpoint`'s maths on [..., n, 1] / [..., 1] tensors, as one node with a written-out backward
+    (as a plain graph it was ~27 nodes; see :class:`_MobiusLayer` for why that count is the cost).
+    ``minimum(half, cap)`` passes the gradient to ``half`` where ``half <= cap``, else to ``cap``."""
+
+    @staticmethod
+    def forward(ctx, x, weights, c: float, max_frac: float):
+        one, c_t, max_frac_t = _scalar(1.0, x), _scalar(c, x), _scalar(max_frac, x)
+        lam_den = one - (x * x).sum(-1, keepdim=True).mul_(c_t)
+        lam = lam_den.clamp_min(1e-15).reciprocal_().mul_(_scalar(2.0, x))  # λ_i
+        if weights is None:
+            w_lam, w_sum = lam, _scalar(float(x.shape[-2]), x)
+        else:
+            w_lam, w_sum = weights.unsqueeze(-1) * lam, weights.sum(-1, keepdim=True)
+        mid_den = w_lam.sum(-2) - w_sum
+        mid_den_c = mid_den.clamp_min(1e-10)
+        y = (w_lam * x).sum(-2).div_(mid_den_c)  # 2 ⊗ m
+        cy2 = (y * y).sum(-1, keepdim=True).mul_(c_t)
+        root_arg = one - cy2
+        root = root_arg.clamp_min(1e-15).sqrt_()
+        half = (root + one).reciprocal_()
+        cy2_c = cy2.clamp_min(1e-30)
+        cap = cy2_c.rsqrt().mul_(max_frac_t)  # geoopt's projection of y·half
+        take_half = half <= cap
+        factor = torch.where(take_half, half, cap)
+        ctx.save_for_backward(x, weights, lam_den, lam, w_lam, mid_den, mid_den_c, y, cy2, root_arg, root, half, cy2_c, cap, take_half, factor)
+        ctx.c = c
+        return y * factor
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, g_out):
+        x, weights, lam_den, lam, w_lam, mid_den, mid_den_c, y, cy2, root_arg, root, half, cy2_c, cap, take_half, factor = ctx.saved_tensors
+        zero, tiny, two_c = _scalar(0.0, x), _scalar(1e-15, x), _scalar(2 * ctx.c, x)
+        g_factor = (g_out * y).sum(-1, keepdim=True)
+        g_y = g_out * factor
+        g_half = torch.where(take_half, g_factor, zero)
+        g_cap = torch.where(take_half, zero, g_factor)
+        # half = 1/(1 + root), root = √max(1 - cy2, 1e-15), cap = max_frac / √max(cy2, 1e-30)
+        g_root = (g_half * half).mul_(half).neg_()
+        g_cy2 = torch.where(root_arg >= tiny, g_root.div_(root).mul_(_scalar(-0.5, x)), zero)
+        g_cy2_c = (g_cap * cap).div_(cy2_c).mul_(_scalar(-0.5, x))
+        g_cy2.add_(torch.where(cy2 >= _scalar(1e-30, x), g_cy2_c, zero))
+        # cy2 = c‖y‖², y = num / max(mid_den, 1e-10)
+        g_y.addcmul_(g_cy2.mul_(two_c), y)
+        g_num = g_y.div_(mid_den_c)
+        g_mid_den = torch.where(mid_den >= _scalar(1e-10, x), (g_num * y).sum(-1, keepdim=True).neg_(), zero)
+        # num = Σ_i w_lam_i x_i, mid_den = Σ_i w_lam_i - w_sum
+        g_num = g_num.unsqueeze(-2)
+        g_x = g_num * w_lam
+        g_w_lam = (g_num * x).sum(-1, keepdim=True).add_(g_mid_den.unsqueeze(-2))
+        g_weights = None
+        if weights is None:
+            g_lam = g_w_lam
+        else:
+            g_lam = g_w_lam * weights.unsqueeze(-1)
+            if ctx.needs_input_grad[1]:
+                g_weights = (g_w_lam * lam).squeeze(-1).sub_(g_mid_den)
+        # λ = 2 / max(1 - c‖x‖², 1e-15)
+        g_lam_den = torch.where(lam_den >= tiny, (g_lam * lam).mul_(lam).mul_(_scalar(-0.5, x)), zero)
+        g_x.addcmul_(g_lam_den.mul_(two_c).neg_(), x)
+        return g_x, g_weights, None, None
+
+
 def gyromidpoint(x: torch.Tensor, weights: torch.Tensor | None = None, c=1.0) -> torch.Tensor:
     """Weighted Möbius gyromidpoint of the points ``x`` [..., n, d] over dim -2 -> [..., d].
 
@@ -318,15 +382,4 @@ def gyromidpoint(x: torch.Tensor, weights: torch.Tensor | None = None, c=1.0) ->
     # Written out rather than geoopt's generic weighted_midpoint (tan_k/artan_k for any curvature sign,
     # an antipode check, ~4x the ops): the Möbius half ½ ⊗ y = tanh(½ artanh(√c‖y‖)) y/(√c‖y‖) is
     # exactly y / (1 + √(1 - c‖y‖²)), and the projection onto geoopt's radius folds into that scale.
-    c = check_curvature(c)
-    one, c_t = _scalar(1.0, x), _scalar(c, x)
-    lam = (one - (x * x).sum(-1, keepdim=True) * c_t).clamp_min(1e-15).reciprocal() * _scalar(2.0, x)  # λ_i
-    if weights is None:
-        w_lam, w_sum = lam, _scalar(float(x.shape[-2]), x)
-    else:
-        w_lam, w_sum = weights.unsqueeze(-1) * lam, weights.sum(-1, keepdim=True)
-    y = (w_lam * x).sum(-2) / (w_lam.sum(-2) - w_sum).clamp_min(1e-10)  # 2 ⊗ m
-    cy2 = (y * y).sum(-1, keepdim=True) * c_t
-    half = (one + (one - cy2).clamp_min(1e-15).sqrt()).reciprocal()
-    cap = cy2.clamp_min(1e-30).rsqrt() * _scalar(_max_radius_fraction(x.dtype), x)  # geoopt's projection of y·half
-    return y * torch.minimum(half, cap)
+    return _Gyromidpoint.apply(x, weights, check_curvature(c), _max_radius_fraction(x.dtype))
