@@ -291,3 +291,21 @@ def test_gyromidpoint_hand_written_backward(c):
         want = torch.autograd.grad((gyromidpoint_by_autograd(x, w, c) * r).sum(), [x] + ([w] if w is not None else []))
         for a, b in zip(got, want):
             torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-12)
+
+
+def test_fused_expmap0_add_gradient_when_the_squared_norm_overflows():
+    """float32 tangent vectors with ‖v‖² = inf take the scaled-norm branch of the written-out backward:
+    the same gradients as autograd through expmap0 (which scales too) and mobius_add / logmap0."""
+    gen = torch.Generator().manual_seed(30)
+    v = (torch.randn(8, 4, generator=gen) * 1e20).requires_grad_()
+    b = (torch.randn(4, generator=gen) * 0.3).requires_grad_()
+    r = torch.randn(8, 4, generator=gen)
+    assert not torch.isfinite((v * v).sum(-1)).any()
+    for fused, composed in (
+        (g.expmap0_add, lambda v, b: g.mobius_add(g.expmap0(v), b)),
+        (g.logmap0_expmap0_add, lambda v, b: g.logmap0(g.mobius_add(g.expmap0(v), b))),
+    ):
+        got = torch.autograd.grad((fused(v, b) * r).sum(), (v, b))
+        want = torch.autograd.grad((composed(v, b) * r).sum(), (v, b))
+        for x, y in zip(got, want):
+            torch.testing.assert_close(x, y, rtol=1e-4, atol=1e-4 * float(y.abs().max()))
