@@ -18,7 +18,8 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_p2r.experiment import ConfigError, build_experiment
+from torchrl_p2r.config import ConfigError
+from torchrl_p2r.experiment import build_experiment
 
 
 # options a resumed run may change (a longer budget, another logger or worker count); the rest is the run's own

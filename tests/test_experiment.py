@@ -11,16 +11,15 @@ from omegaconf import OmegaConf
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from toy_env import NUM_ACTIONS, ToyCoopEnv  # noqa: E402
 
+from torchrl_p2r.config import ConfigError, validate_config  # noqa: E402
 from torchrl_p2r.experiment import (  # noqa: E402
     CHECKPOINT,
-    ConfigError,
     EnvInfo,
     Experiment,
     NonFiniteError,
     RepresentationSchedule,
     p2r_representation,
     read_scalar,
-    validate_config,
 )
 
 CONFIG = Path(__file__).resolve().parents[1] / "recipes" / "config" / "mappo_p2r.yaml"
