@@ -6,6 +6,7 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 
 from envs.pommerman import PommermanEnv, SimpleAgent
 from envs.pommerman import constants as C
+from envs.pommerman.match import UniformRandomPolicy, play_games
 from envs.pommerman.observations import global_state
 from envs.pommerman.state import load_records
 
@@ -158,44 +159,15 @@ def test_writes_only_its_slot_and_is_seeded():
         SimpleAgent(slot=2)
 
 
-def _play(num_games, policy, seed):
-    """Run every game to its end in one batch; returns (agent-0 wins, agent-1 wins, ties, mean length)."""
-    env = PommermanEnv(num_envs=num_games, seed=seed)
-    td = env.reset()
-    finished = torch.zeros(num_games, dtype=torch.bool)
-    reward = torch.zeros(num_games, 2)
-    length = torch.zeros(num_games)
-    for t in range(C.MAX_STEPS):
-        td = env.step(policy(td))
-        done = td["next", "done"][:, 0] & ~finished
-        reward[done] = td["next", "agents", "reward"][done][..., 0]
-        length[done] = t + 1
-        finished |= done
-        if finished.all():
-            break
-        td = td["next"]
-    wins0, wins1 = int((reward[:, 0] > 0).sum()), int((reward[:, 1] > 0).sum())
-    return wins0, wins1, num_games - wins0 - wins1, float(length.mean())
-
-
-class _UniformRandom(torch.nn.Module):
-    def __init__(self, seed):
-        super().__init__()
-        self.generator = torch.Generator().manual_seed(seed)
-
-    def forward(self, td):
-        return td.set(("agents", "action"), torch.randint(0, C.NUM_ACTIONS, (td.shape[0], 2), generator=self.generator))
-
-
 def test_beats_uniform_random_in_90_percent_of_1000_games():
-    uniform, simple = _UniformRandom(1), SimpleAgent(slot=0, seed=0)
-    wins, losses, ties, length = _play(1000, lambda td: simple(uniform(td)), seed=0)
-    assert wins >= 900, (wins, losses, ties)  # the reference wins 97% (spec §6)
-    assert length < 60  # the reference's games last 25 steps on average
+    uniform, simple = UniformRandomPolicy(1), SimpleAgent(slot=0, seed=0)
+    result = play_games(1000, lambda td: simple(uniform(td)), seed=0)
+    assert result.wins0 >= 900, result  # the reference wins 97% (spec §6)
+    assert result.mean_length < 60  # the reference's games last 25 steps on average
 
 
 def test_self_play_is_roughly_even():
-    wins0, wins1, ties, length = _play(300, SimpleAgent(slot=(0, 1), seed=1), seed=1)
-    decisive = wins0 + wins1
-    assert decisive > 150 and abs(wins0 / decisive - 0.5) < 0.12, (wins0, wins1, ties)
-    assert length > 100  # the reference's self-play games last 224 steps on average
+    result = play_games(300, SimpleAgent(slot=(0, 1), seed=1), seed=1)
+    decisive = result.wins0 + result.wins1
+    assert decisive > 150 and abs(result.wins0 / decisive - 0.5) < 0.12, result
+    assert result.mean_length > 100  # the reference's self-play games last 224 steps on average
