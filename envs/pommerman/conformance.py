@@ -1,9 +1,11 @@
 """Replay recorded reference games (spec §9) through the batched step and list every disagreement.
 
+``backend`` picks the step: "torch" (``forward_model.step``, any device) or "numba" (``numba_step.step_``, CPU).
+
 Three record kinds: episode files (an ``init`` line, then one ``step`` line per step), single transitions
 (``edge_cases.jsonl``) and chained multi-step scenarios (``scenarios.jsonl``). All runs of a file go into one batch.
 
-    python -m envs.pommerman.conformance ../shared/conformance/pommerman/*.jsonl
+    python -m envs.pommerman.conformance ../shared/conformance/pommerman/*.jsonl [--backend numba]
 """
 from __future__ import annotations
 
@@ -15,8 +17,11 @@ from pathlib import Path
 
 import torch
 
+from . import numba_step
 from .forward_model import RESULT_NAMES, step
 from .state import load_records, to_records
+
+BACKENDS = ("torch", "numba")
 
 STATE_FIELDS = ("board", "bomb_life", "bomb_blast_strength", "bomb_moving_direction", "flame_life",
                 "agents", "bombs", "items", "step_count")
@@ -59,13 +64,16 @@ def load_runs(path) -> list[tuple[int, list[_Transition]]]:
     return runs
 
 
-def replay(path, *, chained: bool = True, batch_order=None, device="cpu") -> list[Mismatch]:
+def replay(path, *, chained: bool = True, batch_order=None, device="cpu", backend: str = "torch") -> list[Mismatch]:
     """Replay every record of ``path`` (a file, or a list of files) in one batch; return the mismatches.
 
     chained: feed each step the simulator's own previous state (True) or the recorded one (False).
     batch_order: a permutation of the runs (files in the given order, records in file order); run r sits at
     batch position batch_order[r].
+    backend: "torch" or "numba" (see the module docstring).
     """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend={backend!r}; allowed: {BACKENDS}")
     paths = [Path(p) for p in path] if isinstance(path, (list, tuple)) else [Path(path)]
     runs = [(p.name, line, trans) for p in paths for line, trans in load_runs(p)]
     R = len(runs)
@@ -84,7 +92,10 @@ def replay(path, *, chained: bool = True, batch_order=None, device="cpu") -> lis
                                                      bomb_slots=state["bomb_life"].shape[1], device=device)
         # a finished run keeps replaying its last actions; its results are no longer compared
         actions = torch.tensor([_step_or_last(runs[run_of[b]][2], k).actions for b in range(R)], device=device)
-        state, rewards, done, result = step(state, actions)
+        if backend == "numba":
+            rewards, done, result = numba_step.step_(state, actions)
+        else:
+            state, rewards, done, result = step(state, actions)
         got = dict(zip(live, to_records(state[torch.tensor(live)])))
         for b in live:
             name, line, trans = runs[run_of[b]]
@@ -107,10 +118,11 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("files", nargs="+", type=Path)
     parser.add_argument("--unchained", action="store_true", help="load each recorded state instead of chaining")
+    parser.add_argument("--backend", choices=BACKENDS, default="torch", help="the step to replay through")
     args = parser.parse_args(argv)
     total = 0
     for path in args.files:
-        found = replay(path, chained=not args.unchained)
+        found = replay(path, chained=not args.unchained, backend=args.backend)
         total += len(found)
         runs = load_runs(path)
         print(f"{path.name}: {len(runs)} records, {sum(len(t) for _, t in runs)} transitions, "
