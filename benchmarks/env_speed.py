@@ -12,7 +12,6 @@ on first use (it needs numpy<2 and scipy, so it cannot share this project's envi
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import os
 import platform
@@ -31,6 +30,10 @@ REFERENCE_VENV = BENCH / ".reference_venv"
 REFERENCE = "overcooked-ai==1.1.0"  # installed without its declared extras (pygame, ipython, ipywidgets: unused here)
 REFERENCE_NEEDS = ["numpy<2", "scipy", "gym", "tqdm"]  # what it imports; scipy is used but not declared
 BATCHES = (1, 64, 1024, 4096)
+# The Pommerman reference (playground's Python forward model) is no longer installable from a package index, so
+# it cannot run here; its rate with observations on this machine, as measured when the issue was filed, was 4-5k
+# steps/s. Ratios use the upper end.
+POMMERMAN_REFERENCE_RATE = 5_000
 
 
 def median_rate(step_fn, batch: int, steps: int, repeats: int) -> float:
@@ -128,34 +131,32 @@ def reference_rows(batches, quick: bool, layout: str):
     return rows
 
 
-def pommerman_rows(batches, quick: bool):
-    """Rows for envs.pommerman.PommermanEnv(num_envs=E, device=..., seed=...), if that package exists yet."""
-    try:
-        module = importlib.import_module("envs.pommerman")
-        env_cls = module.PommermanEnv
-    except (ImportError, AttributeError) as err:
-        print(f"note: skipping Pommerman ({err})")
-        return []
+def pommerman_rows(batches, quick: bool, backends):
+    """PommermanEnv through the TorchRL interface, then its simulator core (step, observations and resets of
+    finished games, no TensorDict), for each backend: "numba" (compiled loops, CPU) and "torch" (tensor step)."""
+    from envs.pommerman import PommermanEnv
+
     rows = []
-    for batch in batches:
-        env = env_cls(num_envs=batch, device="cpu", seed=0)
-        rate = median_rate(torchrl_step_fn(env, 200), batch, 200, 1 if quick else 3)
-        rows.append(("ours (TorchRL env)", "pommerman", "default", batch, rate))
-    from envs.pommerman.forward_model import step as core_step
-    for batch in batches:  # the simulator core: step + featurized observations and state + resets, no TensorDict
-        env = env_cls(num_envs=batch, device="cpu", seed=0)
-        actions = torch.randint(0, 6, (220, batch, 2), generator=torch.Generator().manual_seed(0))
-        t = {"i": 0}
+    repeats = 1 if quick else 3
+    for backend in backends:
+        for batch in batches:
+            env = PommermanEnv(num_envs=batch, device="cpu", seed=0, backend=backend)
+            rate = median_rate(torchrl_step_fn(env, 200), batch, 200, repeats)
+            rows.append((f"ours (TorchRL env, {backend})", "pommerman", "featurized", batch, rate))
+        for batch in batches:
+            env = PommermanEnv(num_envs=batch, device="cpu", seed=0, backend=backend)
+            actions = torch.randint(0, 6, (220, batch, 2), generator=torch.Generator().manual_seed(0))
+            t = {"i": 0}
 
-        def core():
-            env.game_state, _, done, _ = core_step(env.game_state, actions[t["i"] % 220], env.max_steps)
-            t["i"] += 1
-            env._observations(env.game_state)
-            if bool(done.any()):
-                env._fresh_games(done.nonzero(as_tuple=True)[0])
+            def core():
+                _, done, _ = env._forward_step(env.game_state, actions[t["i"] % 220], env.max_steps)
+                t["i"] += 1
+                env._observations(env.game_state)
+                if bool(done.any()):
+                    env._fresh_games(done.nonzero(as_tuple=True)[0])
 
-        rate = median_rate(core, batch, 200, 1 if quick else 3)
-        rows.append(("ours (simulator core)", "pommerman", "featurized", batch, rate))
+            rate = median_rate(core, batch, 200, repeats)
+            rows.append((f"ours (simulator core, {backend})", "pommerman", "featurized", batch, rate))
     return rows
 
 
@@ -176,20 +177,32 @@ def main(argv=None):
     parser.add_argument("--reference-batches", type=int, nargs="+", default=[1, 64],
                         help="batch sizes for the reference rows (default: 1 64)")
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
+    parser.add_argument("--numba-threads", type=int, default=None,
+                        help="threads of the compiled Pommerman kernels (default: numba's, one per core)")
+    parser.add_argument("--pommerman-backends", nargs="+", choices=["numba", "torch"], default=["numba", "torch"])
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}, "
-          f"{torch.get_num_threads()} threads; figures are medians over windows ({'quick' if args.quick else 'full'} run)")
+    threads = f"torch {torch.__version__} with {torch.get_num_threads()} threads"
+    if args.env in ("pommerman", "all") and "numba" in args.pommerman_backends:
+        import numba
+
+        from envs.pommerman import numba_threads  # noqa: F401  (the layer the env uses)
+        if args.numba_threads:
+            numba.set_num_threads(args.numba_threads)
+        threads += f", numba {numba.__version__} with {numba.get_num_threads()} threads"
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, {threads}; "
+          f"figures are medians over windows ({'quick' if args.quick else 'full'} run)")
     rows = []
     if args.env in ("overcooked", "all"):
         if not args.no_reference:
             rows += reference_rows(args.reference_batches, args.quick, args.layout)
         rows += overcooked_rows(BATCHES, args.quick, args.layout)
     if args.env in ("pommerman", "all"):
-        rows += pommerman_rows(BATCHES, args.quick)
+        rows += pommerman_rows(BATCHES, args.quick, args.pommerman_backends)
     reference_single = {(env, obs): rate for impl, env, obs, batch, rate in rows
                         if impl.startswith("reference") and batch == 1}
+    reference_single[("pommerman", "featurized")] = POMMERMAN_REFERENCE_RATE
     print_table(rows, reference_single)
 
 

@@ -12,7 +12,8 @@ from torchrl.envs.utils import check_env_specs
 from envs.pommerman import PommermanEnv
 from envs.pommerman import constants as C
 from envs.pommerman.forward_model import step
-from envs.pommerman.observations import FEATURIZED_DIM, STATE_DIM, bomb_maps, decode_state, featurized, global_state
+from envs.pommerman.observations import (FEATURIZED_DIM, FEATURIZED_SCALE, STATE_DIM, STATE_SCALE, bomb_maps,
+                                        decode_state, featurized, global_state)
 from envs.pommerman.state import MalformedStateError, load_records, to_records
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "conformance" / "pommerman"
@@ -131,19 +132,38 @@ def test_collector_runs_10k_frames():
 def test_featurized_observation_matches_the_state():
     state = load_records(_recorded_states())
     obs = featurized(state).view(len(state), 2, -1)
-    planes = obs[..., :14 * 64].view(len(state), 2, 14, 64)
+    assert obs.dtype == torch.uint8
+    planes = obs[..., :14 * 64].view(len(state), 2, 14, 64).long()
     board = state["board"]
     for k, value in enumerate((C.PASSAGE, C.RIGID, C.WOOD, C.BOMB, C.FLAMES, C.EXTRA_BOMB, C.INCR_RANGE, C.KICK)):
         assert torch.equal(planes[:, 0, k] == 1, board == value)
     life, blast, direction = bomb_maps(state)
-    assert torch.allclose(planes[:, 1, 8] * 10, life.float()) and torch.allclose(planes[:, 1, 9] * 10, blast.float())
-    assert torch.allclose(planes[:, 0, 11] * 3, state["flame_max"].float())
+    assert life.any() and blast.any()
+    for cell_of in (planes[:, 1, 8], life), (planes[:, 1, 9], blast), (planes[:, 0, 10], direction):
+        assert torch.equal(*cell_of)
+    for e in range(len(state)):  # the maps against the bomb list itself
+        for j in (state["bomb_life"][e] > 0).nonzero().flatten().tolist():
+            cell = state["bomb_pos"][e, j]
+            assert (life[e, cell], blast[e, cell]) == (state["bomb_life"][e, j], state["bomb_blast"][e, j])
+    assert torch.equal(planes[:, 0, 11], state["flame_max"].long())
     for i in range(2):
         own = planes[:, i, 12].argmax(1)
         assert torch.equal(own, state["agent_pos"][:, i])
         assert torch.equal(planes[:, i, 13] == 1, board == C.AGENT0 + 1 - i)
-        assert torch.allclose(obs[:, i, -4] * 10, state["ammo"][:, i].float())
-    assert torch.allclose(obs[:, 0, -1] * 800, state["step_count"].float())
+        assert torch.equal(obs[:, i, -4].long(), state["ammo"][:, i])
+        assert torch.equal(obs[:, i, -3].long(), state["blast"][:, i])
+    assert torch.equal(obs[:, 0, -1].long(), state["step_count"] * 255 // 800)
+
+
+def test_scaled_observation_lies_in_the_unit_interval():
+    """FEATURIZED_SCALE / STATE_SCALE bring every byte the env can emit into [0, 1], and the specs bound them."""
+    env = PommermanEnv(num_envs=64, seed=1)
+    td = env.rollout(60, break_when_any_done=False)
+    obs = td["next", "agents", "observation"].float() * FEATURIZED_SCALE
+    state = td["next", "state"].float() * STATE_SCALE
+    assert 0 <= obs.min() and obs.max() <= 1 and 0 <= state.min() and state.max() <= 1
+    assert (obs[..., 8 * 64:9 * 64] > 0).any()  # bombs were laid, and their life is scaled
+    assert env.observation_spec["agents", "observation"].is_in(td["next", "agents", "observation"][:, 0])
 
 
 def test_decode_state_inverts_global_state():

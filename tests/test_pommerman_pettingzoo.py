@@ -16,6 +16,7 @@ def test_parallel_env_plays_to_the_end_with_reference_rewards():
     obs, _ = env.reset(seed=0)
     rng = np.random.default_rng(0)
     for _ in range(800):
+        assert all(env.observation_space(a).contains(o) for a, o in obs.items())
         obs, rewards, terms, truncs, infos = env.step({a: int(rng.integers(6)) for a in env.agents})
         if not env.agents:
             break

@@ -39,7 +39,7 @@ def _position(rows, bombs=(), ammo=(1, 1)):
 def _actions(record, slot=0, seed=0, repeats=64):
     """The agent's action in ``record``, over many independent draws of its randomness."""
     state = load_records([record] * repeats)
-    td = TensorDict({"state": global_state(state)}, [repeats])
+    td = TensorDict({"state": global_state(state), "step_count": state["step_count"][:, None]}, [repeats])
     return SimpleAgent(slot=slot, seed=seed)(td)["agents", "action"][:, slot]
 
 

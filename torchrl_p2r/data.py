@@ -18,12 +18,14 @@ from torchrl_p2r.population import LEARNER, POLICY_ID
 TRAJ_IDS = ("collector", "traj_ids")
 
 
-def agent_segments(batch: TensorDictBase, segment_len: int, num_actions: int) -> TensorDict:
-    """``[E, T]`` collector batch → segments ``[E * 2 * T // segment_len]`` with trajectory, mask, policy_id."""
+def agent_segments(batch: TensorDictBase, segment_len: int, num_actions: int,
+                   obs_scale: torch.Tensor | float = 1.0) -> TensorDict:
+    """``[E, T]`` collector batch → segments ``[E * 2 * T // segment_len]`` with trajectory, mask, policy_id.
+    Observations are cast to float32 and multiplied by ``obs_scale`` (the env's per-feature scale)."""
     num_envs, steps = batch.batch_size
     if steps % segment_len:
         raise ValueError(f"steps per env in a batch ({steps}) must be a multiple of segment_len={segment_len}")
-    obs = batch.get(("agents", "observation")).flatten(3).float()  # [E, T, 2, D]
+    obs = batch.get(("agents", "observation")).flatten(3).float() * obs_scale  # [E, T, 2, D]
     action = torch.nn.functional.one_hot(batch.get(("agents", "action")), num_actions).float()
     features = torch.cat([obs, action], -1).transpose(1, 2)  # [E, 2, T, F]
     if TRAJ_IDS not in batch.keys(True):
@@ -62,8 +64,10 @@ class RepresentationBuffer:
     ``capacity`` items (round-robin writes) and is cleared after every representation step.
     """
 
-    def __init__(self, num_policies: int, capacity: int, segment_len: int, num_actions: int, generator=None):
+    def __init__(self, num_policies: int, capacity: int, segment_len: int, num_actions: int, generator=None,
+                 obs_scale: torch.Tensor | float = 1.0):
         self.num_policies, self.segment_len, self.num_actions = num_policies, segment_len, num_actions
+        self.obs_scale = obs_scale
         self.generator = generator
         self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity), sampler=RandomSampler())
 
@@ -72,7 +76,7 @@ class RepresentationBuffer:
 
     def extend(self, batch: TensorDictBase) -> None:
         """Add the segments of a ``[E, T]`` collector batch (the oldest items make room when full)."""
-        items = by_policy(agent_segments(batch, self.segment_len, self.num_actions), self.num_policies)
+        items = by_policy(agent_segments(batch, self.segment_len, self.num_actions, self.obs_scale), self.num_policies)
         self.buffer.extend(items)
 
     def sample(self, k: int) -> TensorDict:

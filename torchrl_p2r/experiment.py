@@ -68,6 +68,7 @@ class EnvInfo:
     shaped_reward_key: tuple | None = ("agents", "shaped_reward")  # None: the env reward is used as is
     cooperative: bool = True  # False: zero-sum, each agent trains on its own reward and is scored by wins
     scripted_opponent: Callable | None = None  # seed -> a module writing slot 1's action (Pommerman's SimpleAgent)
+    observation_scale: torch.Tensor | float = 1.0  # per-feature factor that brings the env's observation to ~[0, 1]
 
 
 def check_finite(value: torch.Tensor, what: str, iteration: int) -> None:
@@ -189,7 +190,7 @@ class Experiment:
             embedding_dim,
             actor_cells=tuple(cfg.model.actor_cells),
             critic_cells=tuple(cfg.model.critic_cells),
-            obs_scale=cfg.model.obs_scale,
+            obs_scale=cfg.model.obs_scale * env_info.observation_scale,
             action_spec=probe.full_action_spec_unbatched[probe.action_key],
             scripted_opponent=env_info.scripted_opponent(seed=cfg.seed) if cfg.opponent == "simple_agent" else None,
         ).to(cfg.device)
@@ -211,7 +212,8 @@ class Experiment:
         if encoder is not None:
             self.repr_optimizer = riemannian_optimizer(self.loss.representation_parameters(), lr=cfg.p2r.lr)
             self.repr_buffer = RepresentationBuffer(
-                cfg.population, cfg.p2r.buffer_capacity, cfg.p2r.segment_len, env_info.num_actions, self.generator
+                cfg.population, cfg.p2r.buffer_capacity, cfg.p2r.segment_len, env_info.num_actions, self.generator,
+                env_info.observation_scale,
             )
         self.schedule = RepresentationSchedule(cfg.p2r.interval_start, cfg.p2r.interval_growth, cfg.p2r.interval_max)
         self.tracker = EpisodeTracker(cfg.num_envs)
@@ -507,7 +509,8 @@ class Experiment:
         else:
             result = {"eval_win_rate": (returns > 0).float().mean().item()}
         if self.loss.encoder is not None:
-            segments = by_policy(agent_segments(batch, info.horizon, info.num_actions), cfg.population)
+            segments = by_policy(agent_segments(batch, info.horizon, info.num_actions, info.observation_scale),
+                                 cfg.population)
             z = self.loss.embed(segments.transpose(0, 1).to(cfg.device))  # [A, K, d]
             labels = torch.arange(cfg.population)[:, None].expand(z.shape[:2])
             value = None  # CRPB's intra-policy term needs two test trajectories per policy
@@ -561,13 +564,12 @@ def env_setup(cfg: DictConfig) -> tuple[Callable[..., EnvBase], EnvInfo]:
         make = partial(overcooked_env, layout=cfg.layout, horizon=horizon, device=cfg.device)
         return make, EnvInfo(FEATURIZED_SIZE, NUM_ACTIONS, horizon)
     from envs.pommerman.constants import MAX_STEPS, NUM_ACTIONS
-    from envs.pommerman.observations import FEATURIZED_DIM
-
+    from envs.pommerman.observations import FEATURIZED_DIM, FEATURIZED_SCALE
     from envs.pommerman.simple_agent import SimpleAgent
 
     make = partial(pommerman_env, device=cfg.device)
     return make, EnvInfo(FEATURIZED_DIM, NUM_ACTIONS, MAX_STEPS, ("agents", "reward"), None, cooperative=False,
-                         scripted_opponent=partial(SimpleAgent, 1))
+                         scripted_opponent=partial(SimpleAgent, 1), observation_scale=FEATURIZED_SCALE)
 
 
 def build_experiment(cfg: DictConfig, run_dir: Path) -> Experiment:

@@ -140,7 +140,7 @@ class PopulationActor(nn.Module):
 
     def __init__(self, num_policies, observation_dim, embedding_dim, num_actions, num_cells, obs_scale):
         super().__init__()
-        self.obs_scale = obs_scale
+        self.register_buffer("obs_scale", torch.as_tensor(obs_scale, dtype=torch.float32))  # [] or [D]
         self.net = StackedMLP(num_policies, observation_dim + embedding_dim, num_actions, num_cells, out_scale=0.01)
 
     def forward(self, observation, partner_embedding, policy_id):
@@ -159,7 +159,7 @@ class PopulationCritic(nn.Module):
 
     def __init__(self, num_policies, observation_dim, embedding_dim, num_cells, obs_scale):
         super().__init__()
-        self.obs_scale = obs_scale
+        self.register_buffer("obs_scale", torch.as_tensor(obs_scale, dtype=torch.float32))  # [] or [D]
         self.net = StackedMLP(num_policies, 2 * observation_dim + embedding_dim, 1, num_cells)
 
     def forward(self, observation, partner_embedding, policy_id):

@@ -3,48 +3,75 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Categorical, Composite, Unbounded
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from . import constants as C
 from .board_generator import BoardPool
 from .forward_model import step as forward_step
-from .observations import FEATURIZED_DIM, PLANES, SCALARS, SHARED_DIM, STATE_DIM, featurized, global_state, planes
+from . import numba_observations, numba_step
+from .observations import DTYPE, FEATURIZED_HIGH, PLANES, SHARED_DIM, STATE_HIGH, as_planes, featurized, global_state
 from .state import DEFAULT_BOMB_SLOTS, initial_state
 
 OBSERVATION_KINDS = ("featurized", "planes")
+BACKENDS = ("auto", "numba", "torch")
+
+
+def _copying_step(state, actions, max_steps):
+    """forward_model.step with numba_step.step_'s signature: the next state replaces ``state``'s entries."""
+    next_state, rewards, done, result = forward_step(state, actions, max_steps)
+    state.update(next_state)
+    return rewards, done, result
 
 
 class PommermanEnv(EnvBase):
     """Batched two-player 8x8 Pommerman (OneVsOne-v0 rules, spec §1-5).
 
     Keys: ("agents","observation") [E,2,900] (``observation="featurized"``) or [E,2,14,8,8] plus
-    ("agents","scalars") [E,2,4] (``observation="planes"``); ("agents","action") [E,2] Categorical(6);
-    ("agents","reward") [E,2,1]; "state" [E,905]; root "done", "terminated" (at most one agent alive) and
+    ("agents","scalars") [E,2,4] (``observation="planes"``); "state" [E,905]: all uint8 game values (scale them
+    with ``observations.FEATURIZED_SCALE`` / ``STATE_SCALE``); "step_count" [E,1] int64; ("agents","action")
+    [E,2] Categorical(6); ("agents","reward") [E,2,1]; root "done", "terminated" (at most one agent alive) and
     "truncated" (``max_steps`` reached with both alive; the reference still pays [-1,-1] then).
     The raw game state of every env is ``env.game_state`` (the layout of ``envs.pommerman.state``).
+
+    ``backend="numba"`` steps and observes the games with compiled loops (CPU only; the default there),
+    ``"torch"`` with the batched tensor step (any device; the default elsewhere). Both are exact to the reference.
     """
 
     batch_locked = True
 
     def __init__(self, num_envs: int = 1, *, device="cpu", seed: int | None = None, max_steps: int = C.MAX_STEPS,
-                 observation: str = "featurized"):
+                 observation: str = "featurized", backend: str = "auto"):
         if not (isinstance(num_envs, int) and num_envs >= 1):
             raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
         if observation not in OBSERVATION_KINDS:
             raise ValueError(f"observation={observation!r}; allowed: {OBSERVATION_KINDS}")
         if not (isinstance(max_steps, int) and max_steps >= 1):
             raise ValueError(f"max_steps must be a positive int, got {max_steps!r}")
+        if backend not in BACKENDS:
+            raise ValueError(f"backend={backend!r}; allowed: {BACKENDS}")
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
-        self.num_envs, self.max_steps, self.observation = num_envs, max_steps, observation
+        if backend == "auto":
+            backend = "numba" if self.device.type == "cpu" else "torch"
+        if backend == "numba" and self.device.type != "cpu":
+            raise ValueError(f"backend='numba' runs on CPU only, got device={self.device}; use backend='torch'")
+        self.num_envs, self.max_steps, self.observation, self.backend = num_envs, max_steps, observation, backend
+        self._forward_step = numba_step.step_ if backend == "numba" else _copying_step
         A = C.NUM_AGENTS
+
+        def up_to(high: torch.Tensor) -> Bounded:
+            return Bounded(low=torch.zeros_like(high), high=high, dtype=DTYPE)
+
+        high = FEATURIZED_HIGH.expand(A, -1)
         if observation == "featurized":
-            agent_obs = Composite(observation=Unbounded(shape=(A, FEATURIZED_DIM)), shape=(A,))
+            agent_obs = Composite(observation=up_to(high), shape=(A,))
         else:
-            agent_obs = Composite(
-                observation=Unbounded(shape=(A, len(PLANES), C.BOARD_SIZE, C.BOARD_SIZE)),
-                scalars=Unbounded(shape=(A, len(SCALARS))), shape=(A,))
-        self.full_observation_spec_unbatched = Composite(agents=agent_obs, state=Unbounded(shape=(STATE_DIM,)))
+            grid = len(PLANES) * C.NUM_CELLS
+            agent_obs = Composite(observation=up_to(high[:, :grid].reshape(A, -1, C.BOARD_SIZE, C.BOARD_SIZE)),
+                                  scalars=up_to(high[:, grid:]), shape=(A,))
+        self.full_observation_spec_unbatched = Composite(
+            agents=agent_obs, state=up_to(STATE_HIGH),
+            step_count=Bounded(low=0, high=max_steps, shape=(1,), dtype=torch.int64))
         self.full_action_spec_unbatched = Composite(
             agents=Composite(action=Categorical(n=C.NUM_ACTIONS, shape=(A,)), shape=(A,)))
         self.full_reward_spec_unbatched = Composite(agents=Composite(reward=Unbounded(shape=(A, 1)), shape=(A,)))
@@ -62,20 +89,28 @@ class PommermanEnv(EnvBase):
         self.rng.manual_seed(int(torch.seed() if seed is None else seed))
         self._boards = BoardPool(self.rng, self.device, size=self._boards.size)  # drop boards drawn before
 
-    def _observations(self, state) -> tuple[dict, torch.Tensor]:
-        """(the ("agents", ...) tensors, the critic state) of every game in ``state``."""
-        critic_state = global_state(state, self.max_steps)
-        shared = critic_state[:, :SHARED_DIM]  # the planes both agents see, computed once
-        if self.observation == "featurized":
-            agents = {"observation": featurized(state, self.max_steps, shared)}
+    def _observations(self, state) -> dict:
+        """The entries of every game in ``state``: ("agents", ...) observations, "state" and "step_count"."""
+        if self.backend == "numba":
+            flat, critic_state = numba_observations.observe(state, self.max_steps)
         else:
-            grid, scalars = planes(state, self.max_steps, shared)
-            agents = {"observation": grid, "scalars": scalars}
-        return agents, critic_state
+            critic_state = global_state(state, self.max_steps)
+            flat = featurized(state, self.max_steps, critic_state[:, :SHARED_DIM])  # shared planes computed once
+        if self.observation == "featurized":
+            out = {("agents", "observation"): flat}
+        else:
+            grid, scalars = as_planes(flat)
+            out = {("agents", "observation"): grid, ("agents", "scalars"): scalars}
+        out["state"] = critic_state
+        out["step_count"] = state["step_count"][:, None].clone()
+        return out
 
-    def _wrap(self, agents: dict, critic_state: torch.Tensor) -> TensorDict:
-        group = TensorDict(agents, (*self.batch_size, C.NUM_AGENTS), device=self.device)
-        return TensorDict({"agents": group, "state": critic_state}, self.batch_size, device=self.device)
+    def _wrap(self, entries: dict) -> TensorDict:
+        out = TensorDict({"agents": TensorDict({}, (*self.batch_size, C.NUM_AGENTS), device=self.device)},
+                         self.batch_size, device=self.device)
+        for key, value in entries.items():
+            out.set(key, value)
+        return out
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDict:
         if tensordict is not None and "_reset" in tensordict.keys():
@@ -83,17 +118,16 @@ class PommermanEnv(EnvBase):
         else:
             where = torch.ones(self.batch_size, dtype=torch.bool, device=self.device)
         idx = where.nonzero(as_tuple=True)[0]
-        agents, critic_state = self._fresh_games(idx)
+        entries = self._fresh_games(idx)
         if len(idx) < self.num_envs:
             # EnvBase.reset keeps the rows that are not reset, so only the fresh games are observed
-            agents = {k: self._scatter_rows(v, idx) for k, v in agents.items()}
-            critic_state = self._scatter_rows(critic_state, idx)
-        out = self._wrap(agents, critic_state)
+            entries = {k: self._scatter_rows(v, idx) for k, v in entries.items()}
+        out = self._wrap(entries)
         false = torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=self.device)
         out.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})
         return out
 
-    def _fresh_games(self, idx: torch.Tensor) -> tuple[dict, torch.Tensor]:
+    def _fresh_games(self, idx: torch.Tensor) -> dict:
         """Start new games in the rows ``idx``; returns their observations (rows in ``idx`` order)."""
         fresh = initial_state(*self._boards.draw(len(idx)), self.game_state["bomb_life"].shape[1])
         if len(idx) == self.num_envs:
@@ -120,9 +154,7 @@ class PommermanEnv(EnvBase):
             return tensordict
         if len(rows) == self.num_envs:
             return super().maybe_reset(tensordict)
-        agents, critic_state = self._fresh_games(rows)
-        fresh = {("agents", k): v for k, v in agents.items()}
-        fresh["state"] = critic_state
+        fresh = self._fresh_games(rows)
         out = tensordict.clone(recurse=False)
         for key, value in leaves:
             value = value.clone()
@@ -149,9 +181,9 @@ class PommermanEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDict:
         action = self._check_action(tensordict.get(("agents", "action")))
-        state, rewards, done, _ = forward_step(self.game_state, action, self.max_steps)
-        self.game_state = state
-        out = self._wrap(*self._observations(state))
+        rewards, done, _ = self._forward_step(self.game_state, action, self.max_steps)
+        state = self.game_state
+        out = self._wrap(self._observations(state))
         terminated = (state["alive"].long().sum(1) <= 1)[:, None]
         out["agents", "reward"] = rewards.to(torch.float32)[..., None]
         out["done"] = done[:, None]

@@ -11,13 +11,14 @@ from pettingzoo import ParallelEnv
 from . import constants as C
 from .board_generator import generate_boards
 from .forward_model import RESULT_NAMES, step
-from .observations import FEATURIZED_DIM, featurized
+from .observations import FEATURIZED_HIGH, featurized
 from .render import render_ascii, render_rgb
 from .state import initial_state
 
 
 class PommermanParallelEnv(ParallelEnv):
-    """Agents "agent_0" and "agent_1"; observations are the flat ``featurized`` vectors (900 float32)."""
+    """Agents "agent_0" and "agent_1"; observations are the flat ``featurized`` vectors (900 bytes of game
+    values, as in PommermanEnv; ``observations.FEATURIZED_SCALE`` scales them to [0, 1])."""
 
     metadata = {"name": "pommerman_one_vs_one_v0", "render_modes": ["ansi", "rgb_array"], "is_parallelizable": True}
 
@@ -33,7 +34,8 @@ class PommermanParallelEnv(ParallelEnv):
 
     @functools.lru_cache(maxsize=None)
     def observation_space(self, agent):
-        return spaces.Box(low=0.0, high=1.0, shape=(FEATURIZED_DIM,), dtype=np.float32)
+        high = FEATURIZED_HIGH.numpy()
+        return spaces.Box(low=np.zeros_like(high), high=high, dtype=np.uint8)
 
     @functools.lru_cache(maxsize=None)
     def action_space(self, agent):

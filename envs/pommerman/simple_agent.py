@@ -1,6 +1,6 @@
 """SimpleAgent, the reference's scripted opponent (spec §6), for every game of a batch at once.
 
-It reads the critic ``state`` (decoded by ``observations.decode_state``) and writes the action of its slot(s)
+It reads the critic ``state`` (decoded by ``observations.decode_state``) and the root ``step_count`` and writes the action of its slot(s)
 into ("agents","action"), leaving the other slot as it finds it. With a learned policy for agent 0:
 
     policy = TensorDictSequential(learned_actor, SimpleAgent(slot=1, seed=0))
@@ -93,13 +93,13 @@ class SimpleAgent(TensorDictModuleBase):
     """The scripted SimpleAgent as a policy module for ``slot`` (0, 1, or both as a tuple)."""
 
     def __init__(self, slot: int | Sequence[int] = 1, *, seed: int | None = None, state_key="state",
-                 action_key=("agents", "action")):
+                 step_count_key="step_count", action_key=("agents", "action")):
         super().__init__()
         slots = (slot,) if isinstance(slot, int) else tuple(slot)
         if not slots or any(s not in (0, 1) for s in slots) or len(set(slots)) != len(slots):
             raise ValueError(f"slot must be 0, 1 or a tuple of distinct slots among (0, 1), got {slot!r}")
-        self.slots, self.state_key, self.action_key = slots, state_key, action_key
-        self.in_keys, self.out_keys = [state_key], [action_key]
+        self.slots, self.state_key, self.step_count_key, self.action_key = slots, state_key, step_count_key, action_key
+        self.in_keys, self.out_keys = [state_key, step_count_key], [action_key]
         self._seed = int(torch.seed() if seed is None else seed)
         self.generator = None
         self._recent = self._prev_dir = None
@@ -120,7 +120,7 @@ class SimpleAgent(TensorDictModuleBase):
         flat = state.reshape(-1, STATE_DIM)
         self._ready(flat.shape[0], flat.device)
         view = decode_state(flat)
-        fresh = view["step"] == 0
+        fresh = tensordict.get(self.step_count_key).reshape(-1) == 0
         self._recent[fresh] = -1
         self._prev_dir[fresh] = 0
         action = tensordict.get(self.action_key, None)
