@@ -10,6 +10,15 @@ from torchrl_p2r import geometry as g
 CURVATURES = [0.5, 1.0, 2.0]
 
 
+@pytest.fixture(params=["compiled", "torch"])
+def path(request, monkeypatch):
+    """The fused pieces run as compiled CPU kernels (numba_geometry.py) on CPU tensors and as torch ops elsewhere:
+    tests that take this fixture run on both."""
+    if request.param == "torch":
+        monkeypatch.setattr(g, "_compiled", lambda *tensors: False)
+    return request.param
+
+
 def ball_points(n, d, c, max_radius=0.9, seed=0, dtype=torch.float64):
     gen = torch.Generator().manual_seed(seed)
     direction = torch.randn(n, d, generator=gen, dtype=dtype)
@@ -94,7 +103,7 @@ def test_mobius_matvec_is_eq8(c):
 
 
 @pytest.mark.parametrize("c", CURVATURES)
-def test_fused_expmap0_add_equals_the_composition(c):
+def test_fused_expmap0_add_equals_the_composition(c, path):
     v = torch.randn(40, 5, dtype=torch.float64, generator=torch.Generator().manual_seed(16)) * 1.5
     v[0] = 0  # the origin
     for b in (ball_points(1, 5, c, max_radius=0.8, seed=17)[0], ball_points(40, 5, c, max_radius=0.95, seed=18)):
@@ -107,7 +116,7 @@ def test_fused_expmap0_add_equals_the_composition(c):
 
 
 @pytest.mark.parametrize("c", [0.5, 1.0])
-def test_fused_expmap0_add_gradients_equal_the_composition(c):
+def test_fused_expmap0_add_gradients_equal_the_composition(c, path):
     gen = torch.Generator().manual_seed(22)
     v = (torch.randn(12, 4, dtype=torch.float64, generator=gen) * 1.2).requires_grad_()
     b = ball_points(1, 4, c, max_radius=0.7, seed=23)[0].requires_grad_()
@@ -123,9 +132,13 @@ def test_fused_expmap0_add_gradients_equal_the_composition(c):
     assert torch.autograd.gradcheck(lambda v, b: g.logmap0_expmap0_add(v, b, c), (v, b))
 
 
+def logmap0_expmap0_add_relu(v, b, c):
+    return g.logmap0_expmap0_add(v, b, c, relu=True)
+
+
 @pytest.mark.parametrize("c", [0.5, 2.0])
-@pytest.mark.parametrize("fused", [g.expmap0_add, g.logmap0_expmap0_add])
-def test_fused_expmap0_add_hand_written_backward_passes_gradcheck(c, fused):
+@pytest.mark.parametrize("fused", [g.expmap0_add, g.logmap0_expmap0_add, logmap0_expmap0_add_relu])
+def test_fused_expmap0_add_hand_written_backward_passes_gradcheck(c, fused, path):
     """The per-row coefficients have a hand-written backward: float64 gradcheck, with a shared bias and a
     per-row one, small and large tangent vectors (the latter saturate and hit the projection radius)."""
     gen = torch.Generator().manual_seed(24)
@@ -136,7 +149,7 @@ def test_fused_expmap0_add_hand_written_backward_passes_gradcheck(c, fused):
 
 
 @pytest.mark.parametrize("scale", [0.0, 1.0, 1e4, 1e30])
-def test_fused_expmap0_add_float32_edge_cases(scale):
+def test_fused_expmap0_add_float32_edge_cases(scale, path):
     v = torch.randn(16, 4, generator=torch.Generator().manual_seed(20)) * scale
     for b in (boundary_points(1, 4, seed=21)[0], torch.zeros(4)):
         z = g.expmap0_add(v, b)
@@ -146,7 +159,7 @@ def test_fused_expmap0_add_float32_edge_cases(scale):
 
 
 @pytest.mark.parametrize("c", CURVATURES)
-def test_gyromidpoint(c):
+def test_gyromidpoint(c, path):
     x = ball_points(12, 3, c, seed=14).reshape(4, 3, 3)
     w = torch.rand(4, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(15)) + 0.1
     # one point is its own midpoint, whatever its weight
@@ -204,7 +217,7 @@ def assert_finite_with_grad(fn, *inputs):
         ("lambda_x", lambda x, y: g.lambda_x(x)),
     ],
 )
-def test_float32_finite_at_the_boundary(name, fn):
+def test_float32_finite_at_the_boundary(name, fn, path):
     assert_finite_with_grad(fn, boundary_points(16, 4, seed=1), boundary_points(16, 4, seed=2))
 
 
@@ -242,7 +255,7 @@ def test_curvature_first_used_under_inference_mode_still_backpropagates():
 
 
 @pytest.mark.parametrize("c", CURVATURES)
-def test_gyromidpoint_matches_geoopt(c):
+def test_gyromidpoint_matches_geoopt(c, path):
     """The written-out midpoint equals geoopt's generic weighted_midpoint followed by its projection."""
     from geoopt.manifolds.stereographic import math as gm
 
@@ -254,7 +267,7 @@ def test_gyromidpoint_matches_geoopt(c):
         torch.testing.assert_close(g.gyromidpoint(x, weights, c), expected, rtol=1e-9, atol=1e-10)
 
 
-def test_gyromidpoint_gradient_at_the_origin():
+def test_gyromidpoint_gradient_at_the_origin(path):
     p = ball_points(3, 4, 1.0, seed=24).requires_grad_()
     m = g.gyromidpoint(torch.stack([p, -p], 1))
     assert (m == 0).all()
@@ -272,7 +285,7 @@ def gyromidpoint_by_autograd(x, weights, c):
 
 
 @pytest.mark.parametrize("c", [0.5, 2.0])
-def test_gyromidpoint_hand_written_backward(c):
+def test_gyromidpoint_hand_written_backward(c, path):
     """The gyromidpoint's written-out backward: float64 gradcheck with and without weights inside the ball,
     and, where the midpoint lands on the projection radius (too ill-conditioned for finite differences),
     the same gradients as autograd through the closed form."""
@@ -293,7 +306,7 @@ def test_gyromidpoint_hand_written_backward(c):
             torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-12)
 
 
-def test_fused_expmap0_add_gradient_when_the_squared_norm_overflows():
+def test_fused_expmap0_add_gradient_when_the_squared_norm_overflows(path):
     """float32 tangent vectors with ‖v‖² = inf take the scaled-norm branch of the written-out backward:
     the same gradients as autograd through expmap0 (which scales too) and mobius_add / logmap0."""
     gen = torch.Generator().manual_seed(30)
@@ -309,3 +322,42 @@ def test_fused_expmap0_add_gradient_when_the_squared_norm_overflows():
         want = torch.autograd.grad((composed(v, b) * r).sum(), (v, b))
         for x, y in zip(got, want):
             torch.testing.assert_close(x, y, rtol=1e-4, atol=1e-4 * float(y.abs().max()))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_compiled_kernels_equal_the_torch_version(dtype, monkeypatch):
+    """On CPU the fused Möbius layer (with and without its ReLU) and the gyromidpoint run as numba kernels:
+    values and gradients equal the torch version's (the one other devices run), batch dims and per-row biases
+    included, and a NaN input stays NaN (the encoder's bad-input check relies on it)."""
+    gen = torch.Generator().manual_seed(31)
+    v = torch.randn(4, 7, 6, generator=gen, dtype=dtype) * 1.5
+    biases = (ball_points(1, 6, 1.0, max_radius=0.8, seed=32)[0], ball_points(28, 6, 1.0, max_radius=0.9, seed=33).reshape(4, 7, 6))
+    x = ball_points(28, 6, 1.0, max_radius=0.95, seed=34).reshape(4, 7, 6).to(dtype)
+    w = torch.rand(4, 7, generator=gen, dtype=dtype)
+    cases = [(lambda v, b: g.expmap0_add(v, b, 0.7), v, b.to(dtype)) for b in biases]
+    cases += [(lambda v, b, relu=relu: g.logmap0_expmap0_add(v, b, 0.7, relu=relu), v, b.to(dtype)) for b in biases for relu in (False, True)]
+    cases += [(lambda x, w: g.gyromidpoint(x, w, 1.3), x, w), (lambda x: g.gyromidpoint(x, None, 1.3), x)]
+
+    def run(fn, inputs):
+        inputs = [t.clone().requires_grad_() for t in inputs]
+        out = fn(*inputs)
+        r = torch.randn(out.shape, generator=torch.Generator().manual_seed(35), dtype=dtype)
+        return out, out.grad_fn.name(), torch.autograd.grad((out * r).sum(), inputs)
+
+    tol = dict(rtol=1e-4, atol=1e-5) if dtype == torch.float32 else dict(rtol=1e-10, atol=1e-12)
+    for fn, *inputs in cases:
+        out, node, grads = run(fn, inputs)
+        assert "CPU" in node
+        with monkeypatch.context() as m:
+            m.setattr(g, "_compiled", lambda *tensors: False)
+            want, want_node, want_grads = run(fn, inputs)
+        assert "CPU" not in want_node
+        torch.testing.assert_close(out, want, **tol)
+        for got, expected in zip(grads, want_grads):
+            torch.testing.assert_close(got, expected, **tol)
+    nan = v.clone()
+    nan[1, 2, 3] = float("nan")
+    assert g.logmap0_expmap0_add(nan, biases[0].to(dtype), relu=True)[1, 2].isnan().all()
+    with torch.inference_mode():
+        in_inference = g.expmap0_add(v, biases[0].to(dtype))
+    torch.testing.assert_close(in_inference, g.expmap0_add(v, biases[0].to(dtype)))

@@ -51,9 +51,10 @@ def test_mobius_linear_parameters():
 
 
 @pytest.mark.parametrize("c", [0.5, 1.0])
-def test_hyperbolic_mlp_is_eq10(c):
+@pytest.mark.parametrize("activation", [torch.nn.Tanh, torch.nn.ReLU])  # ReLU runs inside the fused layer
+def test_hyperbolic_mlp_is_eq10(c, activation):
     torch.manual_seed(0)
-    mlp = HyperbolicMLP(6, [8, 7], 3, c=c, activation_class=torch.nn.Tanh).double()
+    mlp = HyperbolicMLP(6, [8, 7], 3, c=c, activation_class=activation).double()
     for i, layer in enumerate(mlp.layers):
         random_bias_(layer, 0.5, seed=10 + i)
     x = g.expmap0(torch.randn(15, 6, dtype=torch.float64) * 0.7, c)
@@ -61,7 +62,7 @@ def test_hyperbolic_mlp_is_eq10(c):
     for i, layer in enumerate(mlp.layers):
         h = eq8_eq9(layer, h)
         if i < len(mlp.layers) - 1:  # φ^⊗(h) = exp_0(φ(log_0 h)) between layers
-            h = g.expmap0(torch.tanh(g.logmap0(h, c)), c)
+            h = g.expmap0(activation()(g.logmap0(h, c)), c)
     torch.testing.assert_close(mlp(x), h, rtol=1e-8, atol=1e-9)
     torch.testing.assert_close(mlp.forward_tangent(g.logmap0(x, c)), h, rtol=1e-8, atol=1e-9)
 

@@ -12,7 +12,7 @@ Public functions:
     mobius_add(x, y, c)                 eq. 3
     mobius_matvec(m, x, c)              eq. 8
     expmap0_add(v, b, c)                exp_0(v) ⊕_c b, fused (a Möbius layer's output)
-    logmap0_expmap0_add(v, b, c)        log_0(exp_0(v) ⊕_c b), fused (a hidden Möbius layer)
+    logmap0_expmap0_add(v, b, c, relu)  log_0(exp_0(v) ⊕_c b), fused (a hidden Möbius layer, its ReLU optional)
     transport0(x, v, c)                 eq. 6: parallel transport of v from T_0 to T_x
     lambda_x(x, c)                      conformal factor 2 / (1 - c‖x‖²)
     dist(x, y, c) / dist0(x, c)         eq. 2 (geodesic distance)
@@ -27,6 +27,10 @@ Numerics (float32): geoopt clamps artanh at 1 - 1e-7 and tanh at 15, and its pro
 points at norm <= (1 - 4e-3)/√c. ``expmap0`` here also survives tangent vectors whose squared
 norm overflows (geoopt's returns 0 for ‖v‖ ≳ 1e19): the norm is taken after scaling by the
 largest entry.
+
+The fused pieces (``expmap0_add``, ``logmap0_expmap0_add``, ``gyromidpoint``) run as compiled loops
+(numba_geometry.py) on float32/float64 CPU tensors, and as the torch autograd Functions below elsewhere;
+the tests hold both to the same values and gradients.
 """
 
 from __future__ import annotations
@@ -35,7 +39,10 @@ import functools
 import math
 import warnings
 
+import numpy as np
 import torch
+
+from torchrl_p2r import numba_geometry as _nk
 
 with warnings.catch_warnings():
     # geoopt 0.5.1 decorates its functions with torch.jit.script, deprecated in recent torch
@@ -273,14 +280,71 @@ class _MobiusLayer(torch.autograd.Function):
         return g_v, g_b, None, None, None
 
 
+def _compiled(*tensors: torch.Tensor) -> bool:
+    """Whether the compiled CPU kernels of numba_geometry.py take these tensors (float32/float64 on CPU, non-empty)."""
+    dtype = tensors[0].dtype
+    return dtype in (torch.float32, torch.float64) and all(
+        t.device.type == "cpu" and t.dtype == dtype and t.numel() for t in tensors
+    )
+
+
+class _MobiusLayerCPU(torch.autograd.Function):
+    """:class:`_MobiusLayer` (optionally followed by ReLU) as one pass of a compiled loop over rows, forward and
+    backward (numba_geometry.layer_forward / layer_backward): on CPU, the ~100 small-tensor ops of the torch
+    version cost far more than their arithmetic."""
+
+    @staticmethod
+    def forward(ctx, v, b, c: float, max_frac: float, to_tangent: bool, relu: bool):
+        d = v.shape[-1]
+        v2 = v.detach().reshape(-1, d).contiguous()
+        b2 = b.detach().reshape(1, d) if b.dim() == 1 else b.detach().reshape(-1, d).contiguous()
+        need_grad = ctx.needs_input_grad[0] or ctx.needs_input_grad[1]
+        out = torch.empty(v.shape, dtype=v.dtype)
+        coef = np.empty((v2.shape[0], _nk.N_COEF) if need_grad else (v2.shape[0], 2))
+        _nk.layer_forward(v2.numpy(), b2.numpy(), c, max_frac, to_tangent, relu, need_grad, out.view(-1, d).numpy(), coef)
+        if need_grad:
+            ctx.save_for_backward(v2, b2, out if relu else None)
+            ctx.coef, ctx.c, ctx.relu, ctx.b_shape = coef, c, relu, b.shape
+        return out
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, g_out):
+        v2, b2, out = ctx.saved_tensors
+        need_v, need_b = ctx.needs_input_grad[:2]
+        g2 = g_out.reshape(v2.shape).contiguous()
+        g_v = torch.empty_like(v2) if need_v else v2.new_empty(0, 0)
+        g_b = torch.empty_like(b2) if need_b else b2.new_empty(0, 0)
+        _nk.layer_backward(
+            g2.numpy(), v2.numpy(), b2.numpy(), (v2 if out is None else out.view(v2.shape)).numpy(), ctx.coef,
+            ctx.c, ctx.relu, need_v, need_b, g_v.numpy(), g_b.numpy(),
+        )
+        return (
+            g_v.view(g_out.shape) if need_v else None,
+            g_b.view(ctx.b_shape) if need_b else None,
+            None, None, None, None,
+        )
+
+
+def _mobius_layer(v: torch.Tensor, b: torch.Tensor, c, to_tangent: bool, relu: bool) -> torch.Tensor:
+    c, max_frac = check_curvature(c), _max_radius_fraction(v.dtype)
+    if _compiled(v, b) and (b.dim() == 1 or b.shape == v.shape):
+        return _MobiusLayerCPU.apply(v, b, c, max_frac, to_tangent, relu)
+    out = _MobiusLayer.apply(v, b, c, max_frac, to_tangent)
+    return torch.relu(out) if relu else out
+
+
 def expmap0_add(v: torch.Tensor, b: torch.Tensor, c=1.0) -> torch.Tensor:
     """``exp_0(v) ⊕_c b``, projected into the ball: equal to ``mobius_add(expmap0(v), b)``, in fewer passes."""
-    return _MobiusLayer.apply(v, b, check_curvature(c), _max_radius_fraction(v.dtype), False)
+    return _mobius_layer(v, b, c, False, False)
 
 
-def logmap0_expmap0_add(v: torch.Tensor, b: torch.Tensor, c=1.0) -> torch.Tensor:
-    """``log_0(exp_0(v) ⊕_c b)``: equal to ``logmap0(expmap0_add(v, b))``, without a pass to re-measure the norm."""
-    return _MobiusLayer.apply(v, b, check_curvature(c), _max_radius_fraction(v.dtype), True)
+def logmap0_expmap0_add(v: torch.Tensor, b: torch.Tensor, c=1.0, relu: bool = False) -> torch.Tensor:
+    """``log_0(exp_0(v) ⊕_c b)``: equal to ``logmap0(expmap0_add(v, b))``, without a pass to re-measure the norm.
+
+    ``relu=True`` returns ``relu(log_0(exp_0(v) ⊕_c b))`` (a hidden layer's output and its ReLU in one pass).
+    """
+    return _mobius_layer(v, b, c, True, relu)
 
 
 def transport0(x: torch.Tensor, v: torch.Tensor, c=1.0) -> torch.Tensor:
@@ -367,6 +431,37 @@ class _Gyromidpoint(torch.autograd.Function):
         return g_x, g_weights, None, None
 
 
+class _GyromidpointCPU(torch.autograd.Function):
+    """:class:`_Gyromidpoint` as one pass of a compiled loop over the point sets, forward and backward
+    (numba_geometry.midpoint_forward / midpoint_backward; the backward recomputes the forward's terms)."""
+
+    @staticmethod
+    def forward(ctx, x, weights, c: float, max_frac: float):
+        *batch, n, d = x.shape
+        x3 = x.detach().reshape(-1, n, d).contiguous()
+        if weights is None:
+            w2 = x3.new_ones(x3.shape[:2])
+        else:
+            w2 = weights.detach().to(x.dtype).reshape(x3.shape[:2]).contiguous()
+        out = torch.empty((*batch, d), dtype=x.dtype)
+        _nk.midpoint_forward(x3.numpy(), w2.numpy(), c, max_frac, out.view(-1, d).numpy())
+        ctx.save_for_backward(x3, w2)
+        ctx.constants = (c, max_frac, x.shape, None if weights is None else weights.shape)
+        return out
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, g_out):
+        x3, w2 = ctx.saved_tensors
+        c, max_frac, x_shape, w_shape = ctx.constants
+        need_w = w_shape is not None and ctx.needs_input_grad[1]
+        g_x = torch.empty_like(x3)
+        g_w = torch.empty_like(w2) if need_w else w2.new_empty(0, 0)
+        g2 = g_out.reshape(x3.shape[0], x3.shape[2]).contiguous()
+        _nk.midpoint_backward(g2.numpy(), x3.numpy(), w2.numpy(), c, max_frac, need_w, g_x.numpy(), g_w.numpy())
+        return g_x.view(x_shape), g_w.view(w_shape) if need_w else None, None, None
+
+
 def gyromidpoint(x: torch.Tensor, weights: torch.Tensor | None = None, c=1.0) -> torch.Tensor:
     """Weighted Möbius gyromidpoint of the points ``x`` [..., n, d] over dim -2 -> [..., d].
 
@@ -382,4 +477,7 @@ def gyromidpoint(x: torch.Tensor, weights: torch.Tensor | None = None, c=1.0) ->
     # Written out rather than geoopt's generic weighted_midpoint (tan_k/artan_k for any curvature sign,
     # an antipode check, ~4x the ops): the Möbius half ½ ⊗ y = tanh(½ artanh(√c‖y‖)) y/(√c‖y‖) is
     # exactly y / (1 + √(1 - c‖y‖²)), and the projection onto geoopt's radius folds into that scale.
-    return _Gyromidpoint.apply(x, weights, check_curvature(c), _max_radius_fraction(x.dtype))
+    c, max_frac = check_curvature(c), _max_radius_fraction(x.dtype)
+    if _compiled(x) and (weights is None or weights.device.type == "cpu"):
+        return _GyromidpointCPU.apply(x, weights, c, max_frac)
+    return _Gyromidpoint.apply(x, weights, c, max_frac)

@@ -66,10 +66,12 @@ class MobiusLinear(nn.Module):
         v = self._matmul(u, scale)
         return geometry.expmap0_add(v, self._bias(v), self.c)
 
-    def forward_tangent_to_tangent(self, u: torch.Tensor, scale: torch.Tensor | float | None = None) -> torch.Tensor:
-        """``log_0`` of :meth:`forward_tangent`: the output as a tangent vector at 0."""
+    def forward_tangent_to_tangent(
+        self, u: torch.Tensor, scale: torch.Tensor | float | None = None, relu: bool = False
+    ) -> torch.Tensor:
+        """``log_0`` of :meth:`forward_tangent`: the output as a tangent vector at 0 (ReLU'd when ``relu``)."""
         v = self._matmul(u, scale)
-        return geometry.logmap0_expmap0_add(v, self._bias(v), self.c)
+        return geometry.logmap0_expmap0_add(v, self._bias(v), self.c, relu=relu)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.forward_tangent(geometry.logmap0(x, self.c))
@@ -107,8 +109,13 @@ class HyperbolicMLP(nn.Module):
     def forward_tangent(self, u: torch.Tensor, scale: torch.Tensor | float | None = None) -> torch.Tensor:
         """The network applied to the point ``exp_0(s·u)``, given ``u`` in the tangent space at 0 and ``s = scale``."""
         *hidden, last = self.layers
+        fuse_relu = type(self.activation) is nn.ReLU  # applied inside the layer's fused pass
         for layer in hidden:
-            u, scale = self.activation(layer.forward_tangent_to_tangent(u, scale)), None
+            if fuse_relu:
+                u = layer.forward_tangent_to_tangent(u, scale, relu=True)
+            else:
+                u = self.activation(layer.forward_tangent_to_tangent(u, scale))
+            scale = None
         return last.forward_tangent(u, scale)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
