@@ -14,6 +14,7 @@ from envs.pommerman import constants as C
 from envs.pommerman.forward_model import step
 from envs.pommerman.observations import (FEATURIZED_DIM, FEATURIZED_SCALE, STATE_DIM, STATE_SCALE, bomb_maps,
                                         decode_state, featurized, global_state)
+from envs.pommerman.numba_observations import observe
 from envs.pommerman.state import MalformedStateError, load_records, to_records
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "conformance" / "pommerman"
@@ -24,10 +25,39 @@ def _recorded_states():
     return [json.loads(line)["state"] for line in lines[::25]]
 
 
+@pytest.mark.parametrize("backend", ["numba", "torch"])
 @pytest.mark.parametrize("observation", ["featurized", "planes"])
-def test_check_env_specs(observation):
-    env = PommermanEnv(num_envs=6, seed=0, observation=observation)
+def test_check_env_specs(observation, backend):
+    env = PommermanEnv(num_envs=6, seed=0, observation=observation, backend=backend)
     check_env_specs(env, break_when_any_done="both")
+
+
+@pytest.mark.parametrize("observation", ["featurized", "planes"])
+def test_backends_play_identical_games(observation):
+    """The compiled CPU backend and the tensor step give the same transitions, resets included, bit for bit."""
+    envs = [PommermanEnv(num_envs=48, seed=5, observation=observation, backend=b) for b in ("numba", "torch")]
+    tds = [env.reset() for env in envs]
+    gen = torch.Generator().manual_seed(1)
+    done = 0
+    for t in range(300):
+        action = torch.randint(0, 6, (48, 2), generator=gen)
+        steps = []
+        for i, env in enumerate(envs):
+            tds[i]["agents", "action"] = action
+            step, tds[i] = env.step_and_maybe_reset(tds[i])
+            steps.append(step)
+        assert (steps[0] == steps[1]).all(), f"step {t}: the transitions differ"
+        assert (envs[0].game_state == envs[1].game_state).all(), f"step {t}: the game states differ"
+        done += int(steps[0]["next", "done"].sum())
+    assert done > 48  # games ended and restarted along the way
+    assert (tds[0]["agents", "observation"].flatten(2)[..., 8 * 64:9 * 64] > 0).any()  # with bombs on the boards
+
+
+def test_numba_backend_rejects_other_devices_and_unknown_backends():
+    with pytest.raises(ValueError, match="CPU only"):
+        PommermanEnv(num_envs=2, device="meta", backend="numba")
+    with pytest.raises(ValueError, match="allowed"):
+        PommermanEnv(num_envs=2, backend="jax")
 
 
 def test_keys_and_shapes():
@@ -153,6 +183,14 @@ def test_featurized_observation_matches_the_state():
         assert torch.equal(obs[:, i, -4].long(), state["ammo"][:, i])
         assert torch.equal(obs[:, i, -3].long(), state["blast"][:, i])
     assert torch.equal(obs[:, 0, -1].long(), state["step_count"] * 255 // 800)
+
+
+def test_compiled_observations_equal_the_tensor_ones():
+    state = load_records(_recorded_states())
+    for max_steps in (800, 37):  # the progress byte, also past max_steps
+        state["step_count"] = torch.arange(len(state)) * 13
+        flat, critic = observe(state, max_steps)
+        assert torch.equal(flat, featurized(state, max_steps)) and torch.equal(critic, global_state(state, max_steps))
 
 
 def test_scaled_observation_lies_in_the_unit_interval():
