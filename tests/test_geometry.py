@@ -169,6 +169,8 @@ def test_gyromidpoint(c, path):
     w0 = w.clone()
     w0[:, 2] = 0
     torch.testing.assert_close(g.gyromidpoint(x, w0, c), g.gyromidpoint(x[:, :2], w[:, :2], c), rtol=1e-9, atol=1e-9)
+    # a bool mask weighs its points 0 or 1
+    torch.testing.assert_close(g.gyromidpoint(x, w0 > 0, c), g.gyromidpoint(x, (w0 > 0).to(x.dtype), c), rtol=1e-12, atol=1e-12)
     # the midpoint of x and -x is the origin; of two points it lies on their geodesic, halfway
     p = x[:, 0]
     torch.testing.assert_close(g.gyromidpoint(torch.stack([p, -p], 1), None, c), torch.zeros_like(p), atol=1e-9, rtol=0)

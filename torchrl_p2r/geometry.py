@@ -280,12 +280,16 @@ class _MobiusLayer(torch.autograd.Function):
         return g_v, g_b, None, None, None
 
 
-def _compiled(*tensors: torch.Tensor) -> bool:
-    """Whether the compiled CPU kernels of numba_geometry.py take these tensors (float32/float64 on CPU, non-empty)."""
-    dtype = tensors[0].dtype
-    return dtype in (torch.float32, torch.float64) and all(
-        t.device.type == "cpu" and t.dtype == dtype and t.numel() for t in tensors
+def _compiled(x: torch.Tensor, other: torch.Tensor | None = None) -> bool:
+    """Whether the compiled CPU kernels of numba_geometry.py take ``x`` (and ``other``): non-empty float32/float64
+    CPU tensors of one dtype."""
+    return (
+        x.dtype in _COMPILED_DTYPES and x.is_cpu and x.numel() > 0
+        and (other is None or (other.is_cpu and other.dtype == x.dtype))
     )
+
+
+_COMPILED_DTYPES = (torch.float32, torch.float64)
 
 
 class _MobiusLayerCPU(torch.autograd.Function):
@@ -441,8 +445,9 @@ class _GyromidpointCPU(torch.autograd.Function):
         x3 = x.detach().reshape(-1, n, d).contiguous()
         if weights is None:
             w2 = x3.new_ones(x3.shape[:2])
-        else:
-            w2 = weights.detach().to(x.dtype).reshape(x3.shape[:2]).contiguous()
+        else:  # bool weights (0/1) are read as bytes
+            w2 = weights.detach().view(torch.uint8) if weights.dtype == torch.bool else weights.detach().to(x.dtype)
+            w2 = w2.reshape(x3.shape[:2]).contiguous()
         out = torch.empty((*batch, d), dtype=x.dtype)
         _nk.midpoint_forward(x3.numpy(), w2.numpy(), c, max_frac, out.view(-1, d).numpy())
         ctx.save_for_backward(x3, w2)
@@ -467,7 +472,7 @@ def gyromidpoint(x: torch.Tensor, weights: torch.Tensor | None = None, c=1.0) ->
 
     ``m = ½ ⊗ (Σ_i w_i λ_i x_i / Σ_i w_i (λ_i - 1))``; only the relative weights matter, a
     zero weight removes a point. ``weights`` has shape [..., n] and must be >= 0 with a positive
-    sum for every midpoint (an all-zero set has no midpoint).
+    sum for every midpoint (an all-zero set has no midpoint); a bool mask weighs its points 0 or 1.
     """
     if weights is not None and weights.shape != x.shape[:-1]:
         raise ValueError(
@@ -478,6 +483,6 @@ def gyromidpoint(x: torch.Tensor, weights: torch.Tensor | None = None, c=1.0) ->
     # an antipode check, ~4x the ops): the Möbius half ½ ⊗ y = tanh(½ artanh(√c‖y‖)) y/(√c‖y‖) is
     # exactly y / (1 + √(1 - c‖y‖²)), and the projection onto geoopt's radius folds into that scale.
     c, max_frac = check_curvature(c), _max_radius_fraction(x.dtype)
-    if _compiled(x) and (weights is None or weights.device.type == "cpu"):
+    if _compiled(x) and (weights is None or weights.is_cpu):
         return _GyromidpointCPU.apply(x, weights, c, max_frac)
     return _Gyromidpoint.apply(x, weights, c, max_frac)

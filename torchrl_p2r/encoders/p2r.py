@@ -97,8 +97,9 @@ class P2RTrajectoryNet(nn.Module):
             raise TypeError(f"trajectory_mask must be a bool tensor (True = valid step), got dtype {mask.dtype}")
         if trajectory.shape[-2] == 0:
             raise ValueError(f"trajectory has no steps (shape {tuple(trajectory.shape)})")
-        empty = ~mask.any(dim=-1)
-        if empty.any():
+        has_step = mask.any(dim=-1)
+        if not has_step.all():
+            empty = ~has_step
             first = [int(i) for i in empty.nonzero()[0]]
             raise ValueError(
                 f"every trajectory needs at least one valid step; trajectory at batch index {first} "
@@ -123,9 +124,10 @@ class P2RTrajectoryNet(nn.Module):
         flat, valid = self.windows(trajectory, trajectory_mask)
         # exp_0(s·w) followed by the first Möbius matvec is exp_0(M s w): the MLP takes the tangent vector
         points = self.mlp.forward_tangent(flat, scale=self.input_scale)
-        embedding = geometry.gyromidpoint(points, valid.to(points.dtype), self.c)
-        # a NaN or inf in a valid step always reaches the output; checking there is cheaper than the input
-        if not torch.isfinite(embedding).all():
+        embedding = geometry.gyromidpoint(points, valid, self.c)
+        # a NaN or inf in a valid step always reaches the output; checking there is cheaper than the input, and
+        # the embedding's sum (of numbers inside the ball) is finite exactly when all of them are
+        if not math.isfinite(embedding.sum().item()):
             bad = ~torch.isfinite(flat).flatten(-2).all(-1)
             where = [int(i) for i in bad.nonzero()[0]] if bad.any() else "none found (a numerical failure)"
             raise ValueError(f"trajectory has NaN or infinite values in valid (unmasked) steps, at batch index {where}")
