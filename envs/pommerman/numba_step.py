@@ -20,6 +20,7 @@ import torch
 from tensordict import TensorDict
 
 from . import constants as C
+from . import numba_threads  # noqa: F401  (the threading layer, set before the first parallel kernel runs)
 from .forward_model import INCOMPLETE, TIE, WIN
 
 # The dtypes the kernel is compiled for: those of state.empty_state.
@@ -37,6 +38,7 @@ _TRAILING = {"board": C.NUM_CELLS, "flame_max": C.NUM_CELLS, "flame_min": C.NUM_
 _BOMB_KEYS = ("bomb_pos", "bomb_life", "bomb_blast", "bomb_dir", "bomb_owner", "bomb_seq")
 
 _NEIGHBOURS = C.NEIGHBOURS.numpy()  # [65, 6]: the cell each action leads to, OFF_BOARD past the edge
+_WORDS = C.NUM_CELLS // 8  # a flame grid row read as 8 uint64 words: games without flames skip them at once
 _GAMES_PER_TASK = 64  # games per parallel task: each task allocates its scratch once
 
 _OFF, _RIGID, _WOOD, _PASSAGE, _BOMB, _FLAMES = C.OFF_BOARD, C.RIGID, C.WOOD, C.PASSAGE, C.BOMB, C.FLAMES
@@ -57,7 +59,7 @@ def _edge(a, b):
 
 
 @numba.njit(cache=True, nogil=True)
-def _step_games(lo, hi, board, fmax, fmin, items, apos, alive, ammo, blast, can_kick,
+def _step_games(lo, hi, board, fmax, fmin, fmax_words, fmin_words, items, apos, alive, ammo, blast, can_kick,
                 bpos, blife, bblast, bdir, bowner, bseq, next_seq, step_count, act, max_steps,
                 rewards, done, result, nb):
     """Games lo..hi-1, one after the other, with scratch allocated once."""
@@ -75,7 +77,8 @@ def _step_games(lo, hi, board, fmax, fmin, items, apos, alive, ammo, blast, can_
     queue_v = np.empty((2, K), np.int64)
     reg_key = np.empty(C.NUM_AGENTS + K, np.int64)
     reg_who = np.empty(C.NUM_AGENTS + K, np.int64)
-    exploded = np.empty(C.NUM_CELLS + 1, np.bool_)
+    exploded = np.zeros(C.NUM_CELLS + 1, np.bool_)  # each game clears the cells it marked
+    blasted = np.empty(C.NUM_CELLS + 1, np.int64)  # the marked cells, in marking order
     fire = np.empty(K, np.bool_)
     gone = np.empty(K, np.bool_)
     kept = np.empty(K, np.bool_)
@@ -85,22 +88,25 @@ def _step_games(lo, hi, board, fmax, fmin, items, apos, alive, ammo, blast, can_
         bd[_OFF] = _RIGID
 
         # P0: flames tick; the oldest flame on a cell pops its hidden item, which shows only if no flame is left there.
-        for c in range(C.NUM_CELLS):
-            fx, fn = fmax[e, c], fmin[e, c]
-            if fx == 0 and fn == 0:
+        for w in range(_WORDS):
+            if fmax_words[e, w] == 0 and fmin_words[e, w] == 0:
                 continue
-            pop = fn == 1
-            revealed = 0
-            if pop:
-                revealed = items[e, c]
-                items[e, c] = 0
-            if fx == 1:
-                bd[c] = revealed if revealed > 0 else _PASSAGE
-            nfx = max(fx - 1, 0)
-            fmax[e, c] = nfx
-            fmin[e, c] = nfx if pop else max(fn - 1, 0)
-            if nfx > 0:
-                bd[c] = _FLAMES
+            for c in range(w * 8, w * 8 + 8):
+                fx, fn = fmax[e, c], fmin[e, c]
+                if fx == 0 and fn == 0:
+                    continue
+                pop = fn == 1
+                revealed = 0
+                if pop:
+                    revealed = items[e, c]
+                    items[e, c] = 0
+                if fx == 1:
+                    bd[c] = revealed if revealed > 0 else _PASSAGE
+                nfx = max(fx - 1, 0)
+                fmax[e, c] = nfx
+                fmin[e, c] = nfx if pop else max(fn - 1, 0)
+                if nfx > 0:
+                    bd[c] = _FLAMES
 
         # P1: agent intents (alive agents in id order), bomb laying into the first free slot.
         laid = 0
@@ -313,7 +319,7 @@ def _step_games(lo, hi, board, fmax, fmin, items, apos, alive, ammo, blast, can_
                     can_kick[e, i] = True
 
         # P8: fuses and chained explosions; each exploding bomb returns one ammo to its bomber, dead or alive.
-        exploded[:] = False
+        n_blasted = 0
         kept[:] = False
         burning = False
         for q in range(n):
@@ -331,14 +337,20 @@ def _step_games(lo, hi, board, fmax, fmin, items, apos, alive, ammo, blast, can_
                 owner = bowner[e, j]
                 ammo[e, owner] = min(ammo[e, owner] + 1, C.AMMO_CAP)
                 centre = bpos[e, j]
-                exploded[centre] = True
+                if not exploded[centre]:
+                    exploded[centre] = True
+                    blasted[n_blasted] = centre
+                    n_blasted += 1
                 for d in range(C.UP, C.RIGHT + 1):
                     cur = centre
                     for _ in range(bblast[e, j] - 1):
                         cur = nb[cur, d]
                         if bd[cur] == _RIGID:
                             break
-                        exploded[cur] = True
+                        if not exploded[cur]:
+                            exploded[cur] = True
+                            blasted[n_blasted] = cur
+                            n_blasted += 1
                         if bd[cur] == _WOOD:
                             break
                 gone[q] = True
@@ -362,13 +374,17 @@ def _step_games(lo, hi, board, fmax, fmin, items, apos, alive, ammo, blast, can_
                 bdir[e, j] = 0
                 bowner[e, j] = 0
                 bseq[e, j] = 0
-        for c in range(C.NUM_CELLS):
-            if exploded[c]:
-                if fmax[e, c] == 0:
-                    fmin[e, c] = _FLAME_SHOWN
-                fmax[e, c] = _FLAME_SHOWN
-            if fmax[e, c] > 0:
-                bd[c] = _FLAMES
+        for q in range(n_blasted):
+            c = blasted[q]
+            exploded[c] = False  # clean for the next game
+            if fmax[e, c] == 0:
+                fmin[e, c] = _FLAME_SHOWN
+            fmax[e, c] = _FLAME_SHOWN
+        for w in range(_WORDS):
+            if fmax_words[e, w] != 0:
+                for c in range(w * 8, w * 8 + 8):
+                    if fmax[e, c] > 0:
+                        bd[c] = _FLAMES
 
         # P10: agents on flames die; survivors are drawn.
         n_alive = 0
@@ -401,14 +417,14 @@ def _step_games(lo, hi, board, fmax, fmin, items, apos, alive, ammo, blast, can_
 
 
 @numba.njit(parallel=True, cache=True, nogil=True)
-def _step_all(board, fmax, fmin, items, apos, alive, ammo, blast, can_kick,
+def _step_all(board, fmax, fmin, fmax_words, fmin_words, items, apos, alive, ammo, blast, can_kick,
               bpos, blife, bblast, bdir, bowner, bseq, next_seq, step_count, act, max_steps,
               rewards, done, result, nb):
     E = board.shape[0]
     tasks = (E + _GAMES_PER_TASK - 1) // _GAMES_PER_TASK
     for task in numba.prange(tasks):
         _step_games(task * _GAMES_PER_TASK, min(E, (task + 1) * _GAMES_PER_TASK),
-                    board, fmax, fmin, items, apos, alive, ammo, blast, can_kick,
+                    board, fmax, fmin, fmax_words, fmin_words, items, apos, alive, ammo, blast, can_kick,
                     bpos, blife, bblast, bdir, bowner, bseq, next_seq, step_count, act, max_steps,
                     rewards, done, result, nb)
 
@@ -438,6 +454,13 @@ def _check(state: TensorDict, actions: torch.Tensor) -> None:
         raise ValueError(f"actions has shape {tuple(actions.shape)}; expected {(E, C.NUM_AGENTS)}")
 
 
+def _words(grid: np.ndarray) -> np.ndarray:
+    """[E,64] int8 -> the same memory as [E,8] uint64 words (no copy: the kernel reads them after writing the grid)."""
+    if grid.strides[1] != 1:
+        raise ValueError(f"the flame grids must be contiguous along the cells, got strides {grid.strides}")
+    return grid.view(np.uint64)
+
+
 def step_(state: TensorDict, actions: torch.Tensor, max_steps: int = C.MAX_STEPS):
     """Advance every game of ``state`` (CPU tensors, state.empty_state's layout) by one step, in place.
 
@@ -451,6 +474,8 @@ def step_(state: TensorDict, actions: torch.Tensor, max_steps: int = C.MAX_STEPS
     rewards = torch.empty(E, C.NUM_AGENTS, dtype=torch.int64)
     done = torch.empty(E, dtype=torch.bool)
     result = torch.empty(E, dtype=torch.int64)
-    _step_all(*(state.get(key).numpy() for key in STATE_DTYPES), actions.numpy(), max_steps,
+    arrays = [state.get(key).numpy() for key in STATE_DTYPES]  # views: the kernel writes into the state
+    fmax, fmin = arrays[1], arrays[2]
+    _step_all(*arrays[:3], _words(fmax), _words(fmin), *arrays[3:], actions.numpy(), max_steps,
               rewards.numpy(), done.numpy(), result.numpy(), _NEIGHBOURS)
     return rewards, done, result
