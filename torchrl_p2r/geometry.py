@@ -304,7 +304,7 @@ class _MobiusLayerCPU(torch.autograd.Function):
         b2 = b.detach().reshape(1, d) if b.dim() == 1 else b.detach().reshape(-1, d).contiguous()
         need_grad = ctx.needs_input_grad[0] or ctx.needs_input_grad[1]
         out = torch.empty(v.shape, dtype=v.dtype)
-        coef = np.empty((v2.shape[0], _nk.N_COEF) if need_grad else (v2.shape[0], 2))
+        coef = np.empty((_nk.N_COEF if need_grad else 2, v2.shape[0]))
         _nk.layer_forward(v2.numpy(), b2.numpy(), c, max_frac, to_tangent, relu, need_grad, out.view(-1, d).numpy(), coef)
         if need_grad:
             ctx.save_for_backward(v2, b2, out if relu else None)

@@ -57,70 +57,76 @@ def _row_sums_scaled(v, b, i, bi):
     return scale * math.sqrt(vv), scale * vb
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _layer_row(norm, vb, bb, c, m, tangent, need_grad, coef):
-    """α, β (and, when ``need_grad``, the backward's coefficients) of one row, from ‖v‖, ⟨v,b⟩, ‖b‖²."""
-    r = max(math.sqrt(c) * norm, _TINY)
-    p, q = 2.0 * c * vb, c * bb
-    t = math.tanh(r)
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _layer_chain(r, p, q, t, m):
+    """The row's algebra from r = √c‖v‖, p = 2c⟨v,b⟩, q = c‖b‖² and t = tanh r (no calls: vectorisable)."""
     y = min(t, m)
     a = y / r
     e2 = a * p
     y2 = y * y
     one_e2 = 1.0 + e2
-    a1 = one_e2 + q
     inv_den = 1.0 / max(one_e2 + y2 * q, _TINY)
     zeta2 = max(y2 + e2 + q, 0.0) * inv_den
     zeta = math.sqrt(zeta2)
-    shrink = m / max(zeta, m)
-    if tangent:
-        zs = min(max(zeta, _TINY), m)
-        log_factor = math.atanh(zs) / zs
-        k = log_factor * shrink * inv_den
-    else:
-        k = shrink * inv_den
-    one_y2 = 1.0 - y2
-    coef[ALPHA] = a1 * a * k
-    coef[BETA] = one_y2 * k
-    if not need_grad:
-        return
-    y_r = one_y2 if t <= m else 0.0  # dy/dr: 1 - tanh² below the cap, 0 on it
-    a_r = (y_r - a) / r
-    if zeta >= m:  # projected: F = m/ζ (times a constant)
-        psi = -0.5 / zeta2
-    elif tangent:  # F = artanh(ζ)/ζ; ζ >= 1e-15 here unless the numerator below is 0 too
-        zs2 = zs * zs
-        psi = 0.5 * (1.0 / (1.0 - zs2) - log_factor) / (zs2 * log_factor)
-    else:
-        psi = 0.0
-    lam = psi * inv_den
-    mu = (1.0 + psi * zeta2) * inv_den
-    kappa = lam - mu
-    r_fac = c / r  # dr/dv = c v / r
-    yy = y * y_r
-    coef[RHO] = (kappa * p * a_r + 2.0 * (lam - mu * q) * yy) * r_fac
-    coef[PI] = kappa * a
-    coef[U1] = (a1 + e2) * a_r * k * r_fac
-    coef[U2] = k * yy * r_fac
-    coef[U3] = k * a * a
-    coef[KA] = k * a
-    coef[SIGMA] = lam - mu * y2
+    return y, a, e2, y2, one_e2 + q, inv_den, zeta2, zeta, m / max(zeta, m), min(max(zeta, _TINY), m)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def layer_forward(v, b, c, m, tangent, relu, need_grad, out, coef):
-    """``out = α v + β b`` row by row (ReLU'd when ``relu``); ``b`` has 1 row (shared) or one per row of ``v``."""
-    dtype = v.dtype.type
-    zero = dtype(0)
-    for i in range(v.shape[0]):
+    """``out = α v + β b`` row by row (ReLU'd when ``relu``); ``b`` has 1 row (shared) or one per row of ``v``.
+
+    ``coef`` [N_COEF or 2, rows] receives α, β (and, when ``need_grad``, the backward's coefficients). The rows'
+    scalar math runs in passes over all rows (reductions, tanh, artanh, algebra), so that the algebra vectorises.
+    """
+    n = v.shape[0]
+    r, p, q, t, log_factor = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.ones(n)
+    sqrt_c = math.sqrt(c)
+    for i in range(n):
         bi = 0 if b.shape[0] == 1 else i
         vv, vb, bb = _row_sums(v, b, i, bi)
         if math.isfinite(vv) and math.isfinite(vb):
             norm, vb64 = math.sqrt(float(vv)), float(vb)
         else:
             norm, vb64 = _row_sums_scaled(v, b, i, bi)
-        _layer_row(norm, vb64, float(bb), c, m, tangent, need_grad, coef[i])
-        alpha, beta = dtype(coef[i, ALPHA]), dtype(coef[i, BETA])
+        r[i] = max(sqrt_c * norm, _TINY)
+        p[i], q[i] = 2.0 * c * vb64, c * float(bb)
+    for i in range(n):
+        t[i] = math.tanh(r[i])
+    if tangent:  # the log factor artanh(ζ')/ζ' at the projected radius ζ'
+        for i in range(n):
+            zs = _layer_chain(r[i], p[i], q[i], t[i], m)[9]
+            log_factor[i] = math.atanh(zs) / zs
+    for i in range(n):
+        ri, pi, qi, ti, lf = r[i], p[i], q[i], t[i], log_factor[i]
+        y, a, e2, y2, a1, inv_den, zeta2, zeta, shrink, zs = _layer_chain(ri, pi, qi, ti, m)
+        k = lf * shrink * inv_den
+        one_y2 = 1.0 - y2
+        coef[ALPHA, i] = a1 * a * k
+        coef[BETA, i] = one_y2 * k
+        if need_grad:
+            y_r = one_y2 if ti <= m else 0.0  # dy/dr: 1 - tanh² below the cap, 0 on it
+            a_r = (y_r - a) / ri
+            zs2 = zs * zs
+            # ψ = (d ln F/dζ)/(2ζ): F = m/ζ when projected, artanh(ζ)/ζ (tangent) or 1 below the radius
+            psi_log = 0.5 * (1.0 / (1.0 - zs2) - lf) / (zs2 * lf) if tangent else 0.0
+            psi = -0.5 / zeta2 if zeta >= m else psi_log
+            lam = psi * inv_den
+            mu = (1.0 + psi * zeta2) * inv_den
+            kappa = lam - mu
+            r_fac = c / ri  # dr/dv = c v / r
+            yy = y * y_r
+            coef[RHO, i] = (kappa * pi * a_r + 2.0 * (lam - mu * qi) * yy) * r_fac
+            coef[PI, i] = kappa * a
+            coef[U1, i] = (a1 + e2) * a_r * k * r_fac
+            coef[U2, i] = k * yy * r_fac
+            coef[U3, i] = k * a * a
+            coef[KA, i] = k * a
+            coef[SIGMA, i] = lam - mu * y2
+    dtype = v.dtype.type
+    zero = dtype(0)
+    for i in range(n):
+        bi = 0 if b.shape[0] == 1 else i
+        alpha, beta = dtype(coef[ALPHA, i]), dtype(coef[BETA, i])
         for j in range(v.shape[1]):
             o = alpha * v[i, j] + beta * b[bi, j]
             out[i, j] = zero if relu and o <= 0 else o  # a NaN stays NaN
@@ -148,7 +154,7 @@ def layer_backward(g, v, b, out, coef, c, relu, need_v, need_b, g_v, g_b):
         bi = 0 if b.shape[0] == 1 else i
         ga, gb = _grad_sums(g, v, b, out, i, bi, relu)
         ga, gb = float(ga), float(gb)
-        cf = coef[i]
+        cf = coef[:, i]
         h = ga * cf[ALPHA] + gb * cf[BETA]  # ⟨g, out⟩
         g_r = h * cf[RHO] + ga * cf[U1] - 2.0 * gb * cf[U2]
         g_p = two_c * (h * cf[PI] + ga * cf[U3])
