@@ -143,3 +143,9 @@ def test_a_wrong_layout_is_refused():
     state = state.exclude("items")
     with pytest.raises(KeyError, match="state lacks \\['items'\\]"):
         step_(state, act)
+    state, act = _state_and_actions()
+    state["board"] = torch.zeros(3, 128, dtype=torch.int8)[:, ::2]
+    with pytest.raises(ValueError, match=r"state\['board'\] is not contiguous"):
+        step_(state, act)
+    with pytest.raises(TypeError, match="state must be a TensorDict of batch \\[E\\].*got dict"):
+        step_({}, act)

@@ -431,7 +431,8 @@ def _step_all(board, fmax, fmin, fmax_words, fmin_words, items, apos, alive, amm
 
 def _check(state: TensorDict, actions: torch.Tensor) -> None:
     if not isinstance(state, TensorDict) or len(state.batch_size) != 1:
-        raise TypeError(f"state must be a TensorDict of batch [E] (state.empty_state's layout), got {state!r}")
+        what = f"batch {list(state.batch_size)}" if isinstance(state, TensorDict) else type(state).__name__
+        raise TypeError(f"state must be a TensorDict of batch [E] (state.empty_state's layout), got {what}")
     E = state.batch_size[0]
     missing = sorted(set(STATE_DTYPES) - set(state.keys()))
     if missing:
@@ -447,18 +448,13 @@ def _check(state: TensorDict, actions: torch.Tensor) -> None:
         want = (E, _TRAILING[key]) if key in _TRAILING else (E, slots) if key in _BOMB_KEYS else (E,)
         if tuple(value.shape) != want:
             raise ValueError(f"state[{key!r}] has shape {tuple(value.shape)}; expected {want}")
+        if not value.is_contiguous():  # the kernel writes through plain row-major views, one game per row
+            raise ValueError(f"state[{key!r}] is not contiguous (strides {value.stride()}); pass state.contiguous()")
     if not isinstance(actions, torch.Tensor) or actions.device.type != "cpu" or actions.dtype != torch.int64:
         what = f"{actions.dtype} on {actions.device}" if isinstance(actions, torch.Tensor) else type(actions).__name__
         raise TypeError(f"actions must be an int64 CPU tensor, got {what}")
     if tuple(actions.shape) != (E, C.NUM_AGENTS):
         raise ValueError(f"actions has shape {tuple(actions.shape)}; expected {(E, C.NUM_AGENTS)}")
-
-
-def _words(grid: np.ndarray) -> np.ndarray:
-    """[E,64] int8 -> the same memory as [E,8] uint64 words (no copy: the kernel reads them after writing the grid)."""
-    if grid.strides[1] != 1:
-        raise ValueError(f"the flame grids must be contiguous along the cells, got strides {grid.strides}")
-    return grid.view(np.uint64)
 
 
 def step_(state: TensorDict, actions: torch.Tensor, max_steps: int = C.MAX_STEPS):
@@ -475,7 +471,7 @@ def step_(state: TensorDict, actions: torch.Tensor, max_steps: int = C.MAX_STEPS
     done = torch.empty(E, dtype=torch.bool)
     result = torch.empty(E, dtype=torch.int64)
     arrays = [state.get(key).numpy() for key in STATE_DTYPES]  # views: the kernel writes into the state
-    fmax, fmin = arrays[1], arrays[2]
-    _step_all(*arrays[:3], _words(fmax), _words(fmin), *arrays[3:], actions.numpy(), max_steps,
+    flame_words = [grid.view(np.uint64) for grid in arrays[1:3]]  # the same memory, 8 cells a word
+    _step_all(*arrays[:3], *flame_words, *arrays[3:], actions.contiguous().numpy(), max_steps,
               rewards.numpy(), done.numpy(), result.numpy(), _NEIGHBOURS)
     return rewards, done, result
