@@ -8,6 +8,7 @@ import torch
 
 from torchrl_p2r import geometry as g
 from torchrl_p2r.nn import HyperbolicMLP, MobiusLinear
+from torchrl_p2r.nn.hyperbolic import _ReluMLPCPU
 from torchrl_p2r.optim import riemannian_optimizer
 
 with warnings.catch_warnings():
@@ -81,3 +82,39 @@ def test_hyperbolic_mlp_output_stays_in_ball_and_trains():
         opt.step()
     for layer in mlp.layers:
         assert torch.isfinite(layer.bias).all() and layer.bias.norm() < 1
+
+
+@pytest.mark.parametrize("scale", [None, 0.7, "learned"])
+def test_relu_mlp_as_one_compiled_node_equals_layer_by_layer(scale, monkeypatch):
+    """On CPU a ReLU HyperbolicMLP runs as one autograd node (matmuls and compiled Möbius passes): values and
+    gradients (input, input scale, every weight and bias) equal the layer-by-layer graph's, in float64 and float32,
+    and the float64 gradients pass gradcheck."""
+    for dtype, tol in ((torch.float64, dict(rtol=1e-10, atol=1e-12)), (torch.float32, dict(rtol=1e-4, atol=1e-5))):
+        torch.manual_seed(1)
+        mlp = HyperbolicMLP(5, [6, 4], 3, c=0.8).to(dtype)
+        for i, layer in enumerate(mlp.layers):
+            random_bias_(layer, 0.5, seed=20 + i)
+        u = (torch.randn(3, 7, 5, dtype=dtype) * 1.5).requires_grad_()
+        s = torch.tensor(0.6, dtype=dtype, requires_grad=True) if scale == "learned" else scale
+        weights_and_biases = [t for layer in mlp.layers for t in (layer.weight, layer.bias)]
+        inputs = [u, *weights_and_biases] + ([s] if scale == "learned" else [])
+
+        def run():
+            out = mlp.forward_tangent(u, s)
+            r = torch.randn(out.shape, dtype=dtype, generator=torch.Generator().manual_seed(2))
+            return out, out.grad_fn.name(), torch.autograd.grad((out * r).sum(), inputs)
+
+        out, node, grads = run()
+        assert node == "_ReluMLPCPUBackward"
+        with monkeypatch.context() as m:
+            m.setattr(HyperbolicMLP, "_runs_compiled", lambda self, u: False)
+            want, want_node, want_grads = run()
+        assert want_node != node
+        torch.testing.assert_close(out, want, **tol)
+        for got, expected in zip(grads, want_grads):
+            torch.testing.assert_close(got, expected, **tol)
+    params = [t.detach().double().requires_grad_() for t in weights_and_biases]
+    s = torch.tensor(0.6, dtype=torch.float64, requires_grad=True) if scale == "learned" else scale
+    u = (torch.randn(2, 3, 5, dtype=torch.float64) * 1.5).requires_grad_()
+    max_frac = g._max_radius_fraction(torch.float64)
+    assert torch.autograd.gradcheck(lambda u, s, *params: _ReluMLPCPU.apply(u, s, 0.8, max_frac, *params), (u, s, *params))

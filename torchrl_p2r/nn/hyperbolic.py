@@ -13,6 +13,9 @@ Both layers also take their input as a tangent vector at the origin (``forward_t
 ``exp_0(·) ⊕ b`` of geometry.py, and between layers the fused ``log_0(exp_0(·) ⊕ b)``: no exp/log
 round trip. ``forward(x)`` is ``forward_tangent(log_0 x)``. ``forward_tangent(u, scale=s)`` takes
 the tangent vector ``s·u`` (the scale multiplies the weight, which is cheaper than scaling u).
+
+With ReLU on CPU tensors the whole ``forward_tangent`` is one autograd node (:class:`_ReluMLPCPU`: matmuls and
+the compiled Möbius passes of numba_geometry.py), with the layer-by-layer graph's values and gradients.
 """
 
 from __future__ import annotations
@@ -20,10 +23,12 @@ from __future__ import annotations
 import warnings
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 from torch import nn
 
 from torchrl_p2r import geometry
+from torchrl_p2r import numba_geometry as _nk
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore", DeprecationWarning)
@@ -80,6 +85,74 @@ class MobiusLinear(nn.Module):
         return f"in_features={self.in_features}, out_features={self.out_features}, c={self.c}, bias={self.bias is not None}"
 
 
+class _ReluMLPCPU(torch.autograd.Function):
+    """:meth:`HyperbolicMLP.forward_tangent` with ReLU between layers, on CPU tensors, as one autograd node: per
+    layer a matmul and numba_geometry's compiled Möbius-layer pass (its ReLU included), forward and backward. On
+    small batches the layer-by-layer graph (matmul, transpose, scale and Möbius nodes) costs more in autograd
+    bookkeeping than in arithmetic. Inputs: ``u``, ``scale`` (tensor, number or None), then weight, bias of each
+    layer; the gradients are the layer-by-layer ones (tested)."""
+
+    @staticmethod
+    def forward(ctx, u, scale, c: float, max_frac: float, *params):
+        weights, biases = params[0::2], params[1::2]
+        need_grad = any(ctx.needs_input_grad)
+        s = None if scale is None else float(scale)
+        x = u.detach().reshape(-1, u.shape[-1])
+        inputs, vs, coefs = [], [], []
+        for i, (w, b) in enumerate(zip(weights, biases)):
+            hidden = i < len(weights) - 1
+            v = torch.mm(x, w.detach().t())
+            if i == 0 and s is not None:
+                v.mul_(s)
+            out = torch.empty_like(v)
+            coef = np.empty((_nk.N_COEF if need_grad else 2, v.shape[0]))
+            _nk.layer_forward(v.numpy(), b.detach().view(1, -1).numpy(), c, max_frac, hidden, hidden, need_grad, out.numpy(), coef)
+            inputs.append(x)
+            vs.append(v)
+            coefs.append(coef)
+            x = out
+        if need_grad:
+            ctx.save_for_backward(u, *params)  # for autograd's in-place checks; the pass's own tensors are on ctx
+            ctx.inputs, ctx.vs, ctx.coefs, ctx.s, ctx.c = inputs, vs, coefs, s, c
+        return x.view(*u.shape[:-1], x.shape[-1])
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, g_out):
+        _, *params = ctx.saved_tensors
+        weights, biases = params[0::2], params[1::2]
+        need_u, need_s, *need_params = ctx.needs_input_grad[:1] + ctx.needs_input_grad[1:2] + ctx.needs_input_grad[4:]
+        grads = [None] * len(params)
+        g_u = g_s = None
+        g = g_out.reshape(-1, g_out.shape[-1]).contiguous()
+        for i in reversed(range(len(weights))):
+            w, b, x, v = weights[i], biases[i], ctx.inputs[i], ctx.vs[i]
+            hidden = i < len(weights) - 1
+            need_w, need_b = need_params[2 * i], need_params[2 * i + 1]
+            g_v = torch.empty_like(v)
+            g_b = torch.empty(1, v.shape[1], dtype=v.dtype) if need_b else v.new_empty(0, 0)
+            out = ctx.inputs[i + 1] if hidden else v  # the ReLU's output (its mask), or unused
+            _nk.layer_backward(
+                g.numpy(), v.numpy(), b.detach().view(1, -1).numpy(), out.numpy(), ctx.coefs[i], ctx.c, hidden,
+                True, need_b, g_v.numpy(), g_b.numpy(),
+            )
+            if need_b:
+                grads[2 * i + 1] = g_b.view(b.shape)
+            scaled = i == 0 and ctx.s is not None  # v = s x Wᵀ
+            if need_w or (scaled and need_s):
+                g_w = g_v.t().mm(x)
+                if scaled and need_s:
+                    g_s = (g_w * w.detach()).sum()
+                grads[2 * i] = g_w.mul_(ctx.s) if scaled else g_w
+            if i or need_u:
+                g = g_v.mm(w.detach())
+                if scaled:
+                    g.mul_(ctx.s)
+        if need_u:
+            g_u = g.view(g_out.shape[:-1] + (g.shape[-1],))
+        return (g_u, g_s, None, None, *grads)
+
+
 class HyperbolicMLP(nn.Module):
     """Eq. 10: ``MobiusLinear -> φ^⊗ -> ... -> MobiusLinear`` on the ball ``B_c``.
 
@@ -108,6 +181,9 @@ class HyperbolicMLP(nn.Module):
 
     def forward_tangent(self, u: torch.Tensor, scale: torch.Tensor | float | None = None) -> torch.Tensor:
         """The network applied to the point ``exp_0(s·u)``, given ``u`` in the tangent space at 0 and ``s = scale``."""
+        if self._runs_compiled(u):
+            params = [t for layer in self.layers for t in (layer.weight, layer.bias)]
+            return _ReluMLPCPU.apply(u, scale, self.c, geometry._max_radius_fraction(u.dtype), *params)
         *hidden, last = self.layers
         fuse_relu = type(self.activation) is nn.ReLU  # applied inside the layer's fused pass
         for layer in hidden:
@@ -117,6 +193,14 @@ class HyperbolicMLP(nn.Module):
                 u = self.activation(layer.forward_tangent_to_tangent(u, scale))
             scale = None
         return last.forward_tangent(u, scale)
+
+    def _runs_compiled(self, u: torch.Tensor) -> bool:
+        """ReLU, CPU tensors of one float dtype, every layer with its bias: one compiled node (:class:`_ReluMLPCPU`)."""
+        return (
+            type(self.activation) is nn.ReLU and geometry._compiled(u)
+            and all(layer.bias is not None and geometry._compiled(u, layer.weight) and geometry._compiled(u, layer.bias)
+                    for layer in self.layers)
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.forward_tangent(geometry.logmap0(x, self.c))
