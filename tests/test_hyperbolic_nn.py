@@ -106,6 +106,8 @@ def test_relu_mlp_as_one_compiled_node_equals_layer_by_layer(scale, monkeypatch)
 
         out, node, grads = run()
         assert node == "_ReluMLPCPUBackward"
+        with torch.no_grad():  # no backward coefficients computed, same values
+            torch.testing.assert_close(mlp.forward_tangent(u, s), out, rtol=0, atol=0)
         with monkeypatch.context() as m:
             m.setattr(HyperbolicMLP, "_runs_compiled", lambda self, u: False)
             want, want_node, want_grads = run()
@@ -117,4 +119,4 @@ def test_relu_mlp_as_one_compiled_node_equals_layer_by_layer(scale, monkeypatch)
     s = torch.tensor(0.6, dtype=torch.float64, requires_grad=True) if scale == "learned" else scale
     u = (torch.randn(2, 3, 5, dtype=torch.float64) * 1.5).requires_grad_()
     max_frac = g._max_radius_fraction(torch.float64)
-    assert torch.autograd.gradcheck(lambda u, s, *params: _ReluMLPCPU.apply(u, s, 0.8, max_frac, *params), (u, s, *params))
+    assert torch.autograd.gradcheck(lambda u, s, *params: _ReluMLPCPU.apply(u, s, 0.8, max_frac, True, *params), (u, s, *params))

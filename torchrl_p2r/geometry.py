@@ -298,11 +298,12 @@ class _MobiusLayerCPU(torch.autograd.Function):
     version cost far more than their arithmetic."""
 
     @staticmethod
-    def forward(ctx, v, b, c: float, max_frac: float, to_tangent: bool, relu: bool):
+    def forward(ctx, v, b, c: float, max_frac: float, to_tangent: bool, relu: bool, grad_enabled: bool):
         d = v.shape[-1]
         v2 = v.detach().reshape(-1, d).contiguous()
         b2 = b.detach().reshape(1, d) if b.dim() == 1 else b.detach().reshape(-1, d).contiguous()
-        need_grad = ctx.needs_input_grad[0] or ctx.needs_input_grad[1]
+        # needs_input_grad is set under no_grad too: skip the backward's coefficients there
+        need_grad = grad_enabled and (ctx.needs_input_grad[0] or ctx.needs_input_grad[1])
         out = torch.empty(v.shape, dtype=v.dtype)
         coef = np.empty((_nk.N_COEF if need_grad else 2, v2.shape[0]))
         _nk.layer_forward(v2.numpy(), b2.numpy(), c, max_frac, to_tangent, relu, need_grad, out.view(-1, d).numpy(), coef)
@@ -326,14 +327,14 @@ class _MobiusLayerCPU(torch.autograd.Function):
         return (
             g_v.view(g_out.shape) if need_v else None,
             g_b.view(ctx.b_shape) if need_b else None,
-            None, None, None, None,
+            None, None, None, None, None,
         )
 
 
 def _mobius_layer(v: torch.Tensor, b: torch.Tensor, c, to_tangent: bool, relu: bool) -> torch.Tensor:
     c, max_frac = check_curvature(c), _max_radius_fraction(v.dtype)
     if _compiled(v, b) and (b.dim() == 1 or b.shape == v.shape):
-        return _MobiusLayerCPU.apply(v, b, c, max_frac, to_tangent, relu)
+        return _MobiusLayerCPU.apply(v, b, c, max_frac, to_tangent, relu, torch.is_grad_enabled())
     out = _MobiusLayer.apply(v, b, c, max_frac, to_tangent)
     return torch.relu(out) if relu else out
 

@@ -93,9 +93,9 @@ class _ReluMLPCPU(torch.autograd.Function):
     layer; the gradients are the layer-by-layer ones (tested)."""
 
     @staticmethod
-    def forward(ctx, u, scale, c: float, max_frac: float, *params):
+    def forward(ctx, u, scale, c: float, max_frac: float, grad_enabled: bool, *params):
         weights, biases = params[0::2], params[1::2]
-        need_grad = any(ctx.needs_input_grad)
+        need_grad = grad_enabled and any(ctx.needs_input_grad)  # needs_input_grad is set under no_grad too
         s = None if scale is None else float(scale)
         x = u.detach().reshape(-1, u.shape[-1])
         inputs, vs, coefs = [], [], []
@@ -121,7 +121,7 @@ class _ReluMLPCPU(torch.autograd.Function):
     def backward(ctx, g_out):
         _, *params = ctx.saved_tensors
         weights, biases = params[0::2], params[1::2]
-        need_u, need_s, *need_params = ctx.needs_input_grad[:1] + ctx.needs_input_grad[1:2] + ctx.needs_input_grad[4:]
+        need_u, need_s, *need_params = ctx.needs_input_grad[:2] + ctx.needs_input_grad[5:]
         grads = [None] * len(params)
         g_u = g_s = None
         g = g_out.reshape(-1, g_out.shape[-1]).contiguous()
@@ -150,7 +150,7 @@ class _ReluMLPCPU(torch.autograd.Function):
                     g.mul_(ctx.s)
         if need_u:
             g_u = g.view(g_out.shape[:-1] + (g.shape[-1],))
-        return (g_u, g_s, None, None, *grads)
+        return (g_u, g_s, None, None, None, *grads)
 
 
 class HyperbolicMLP(nn.Module):
@@ -183,7 +183,8 @@ class HyperbolicMLP(nn.Module):
         """The network applied to the point ``exp_0(s·u)``, given ``u`` in the tangent space at 0 and ``s = scale``."""
         if self._runs_compiled(u):
             params = [t for layer in self.layers for t in (layer.weight, layer.bias)]
-            return _ReluMLPCPU.apply(u, scale, self.c, geometry._max_radius_fraction(u.dtype), *params)
+            max_frac = geometry._max_radius_fraction(u.dtype)
+            return _ReluMLPCPU.apply(u, scale, self.c, max_frac, torch.is_grad_enabled(), *params)
         *hidden, last = self.layers
         fuse_relu = type(self.activation) is nn.ReLU  # applied inside the layer's fused pass
         for layer in hidden:
