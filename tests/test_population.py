@@ -10,17 +10,23 @@ from torchrl_p2r.objectives.p2r import P2RLoss
 from torchrl_p2r.population import Population, StackedMLP, block_assignment, random_derangement
 
 
-@pytest.mark.parametrize("balanced", [True, False])
-def test_stacked_forward_equals_separate_forwards(balanced):
+@pytest.mark.parametrize("layout", ["interleaved", "policy_major", "shuffled", "unbalanced"])
+def test_stacked_forward_equals_separate_forwards(layout):
+    # interleaved (a PPO minibatch) and policy-major (collection against SimpleAgent) rows are read as views,
+    # the other two are gathered; all four must give every row its own policy's output and input gradient
     torch.manual_seed(0)
     num_policies, n = 3, 30
     net = StackedMLP(num_policies, 5, 4, (7, 6))
-    x = torch.randn(n, 5)
-    ids = torch.arange(n) % num_policies if balanced else torch.randint(num_policies, (n,))
-    ids[:3] = torch.tensor([0, 1, 2])  # every policy present even when unbalanced
+    x = torch.randn(n, 5, requires_grad=True)
+    ids = {"interleaved": torch.arange(n) % num_policies, "policy_major": torch.arange(n) // (n // num_policies),
+           "shuffled": (torch.arange(n) % num_policies)[torch.randperm(n)],
+           "unbalanced": torch.cat([torch.arange(num_policies), torch.randint(num_policies, (n - num_policies,))])}[layout]
     batched = net(x, ids)
+    (grad,) = torch.autograd.grad(batched.square().sum(), x)
     separate = torch.stack([net.member(int(p))(x[i]) for i, p in enumerate(ids)])
+    (separate_grad,) = torch.autograd.grad(separate.square().sum(), x)
     torch.testing.assert_close(batched, separate, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(grad, separate_grad, rtol=1e-5, atol=1e-6)
 
 
 def test_stacked_forward_gradients_stay_with_each_policy():

@@ -2,9 +2,12 @@
 from __future__ import annotations
 
 import importlib.util
+import math
 
 import torch
 from omegaconf import DictConfig, OmegaConf
+
+from torchrl_p2r.population import CRITIC_INPUTS
 
 
 class ConfigError(ValueError):
@@ -16,6 +19,7 @@ ENCODERS = ("p2r", "none")
 MODES = ("con", "dis", "ens")
 LOGGERS = ("csv", "wandb")
 OPPONENTS = ("population", "simple_agent")
+POMMERMAN_SHAPING = {"timeout_reward": -1.0, "powerup_reward": 0.0}  # option: the env's own value
 
 
 def _choice(cfg, key: str, allowed) -> None:
@@ -29,6 +33,16 @@ def _positive_int(cfg, key: str, minimum: int = 1) -> int:
     if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
         raise ConfigError(f"{key}={value!r} must be an integer >= {minimum}")
     return value
+
+
+def _pommerman_shaping(cfg) -> None:
+    for name, default in POMMERMAN_SHAPING.items():
+        key = f"pommerman.{name}"
+        value = OmegaConf.select(cfg, key, default=default)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(f"{key}={value!r} must be a finite number")
+        if cfg.env != "pommerman" and value != default:
+            raise ConfigError(f"{key}={value!r} shapes Pommerman's reward; it needs env=pommerman, got env={cfg.env!r}")
 
 
 def validate_config(cfg: DictConfig) -> None:
@@ -46,6 +60,8 @@ def validate_config(cfg: DictConfig) -> None:
     _choice(cfg, "opponent", OPPONENTS)
     if cfg.opponent == "simple_agent" and cfg.env != "pommerman":
         raise ConfigError(f"opponent=simple_agent needs env=pommerman, got env={cfg.env!r}")
+    _choice(cfg, "model.critic_input", CRITIC_INPUTS)
+    _pommerman_shaping(cfg)
     population = _positive_int(cfg, "population", 2)
     workers = max(1, _positive_int(cfg, "collector.workers", 0))
     num_envs = _positive_int(cfg, "num_envs")

@@ -31,7 +31,7 @@ from torchrl.envs import EnvBase
 from torchrl.record.loggers import get_logger
 from tqdm import tqdm
 
-from torchrl_p2r.config import validate_config
+from torchrl_p2r.config import POMMERMAN_SHAPING, validate_config
 from torchrl_p2r.data import RepresentationBuffer, agent_segments, by_policy
 from torchrl_p2r.encoders.p2r import P2REncoder
 from torchrl_p2r.metrics import crpb
@@ -69,6 +69,10 @@ class EnvInfo:
     cooperative: bool = True  # False: zero-sum, each agent trains on its own reward and is scored by wins
     scripted_opponent: Callable | None = None  # seed -> a module writing slot 1's action (Pommerman's SimpleAgent)
     observation_scale: torch.Tensor | float = 1.0  # per-feature factor that brings the env's observation to ~[0, 1]
+    # the game ends at the horizon by its rules (a payoff, not a cut): value estimation does not bootstrap there
+    horizon_ends_game: bool = False
+    # (batch, cfg) -> the training reward ("next", "agents", "reward"); None: the env's (or Overcooked's shaping)
+    training_reward: Callable | None = None
 
 
 def check_finite(value: torch.Tensor, what: str, iteration: int) -> None:
@@ -193,7 +197,11 @@ class Experiment:
             obs_scale=cfg.model.obs_scale * env_info.observation_scale,
             action_spec=probe.full_action_spec_unbatched[probe.action_key],
             scripted_opponent=env_info.scripted_opponent(seed=cfg.seed) if cfg.opponent == "simple_agent" else None,
+            critic_input=cfg.model.get("critic_input", "joint"),
         ).to(cfg.device)
+        # Against a scripted opponent slot 1 takes no part in PPO; with an own-observation critic nothing needs
+        # its rows either, so GAE and PPO run on slot 0 alone (half the work) instead of masking slot 1.
+        self.learner_slot_only = cfg.opponent == "simple_agent" and cfg.model.get("critic_input", "joint") == "own"
         probe.close()
         self.loss = PopulationMAPPOLoss(
             self.population,
@@ -311,8 +319,15 @@ class Experiment:
         it, info = self.iteration, self.info
         check_finite(batch.get(("agents", "observation")), "the observation", it)
         check_finite(batch.get(("next", "agents", "observation")), "the next observation", it)
+        agent_reward = batch.get(("next", *info.sparse_reward_key)).squeeze(-1)  # [E, T, 2], before any shaping
         sparse = batch.get(("next", *info.sparse_reward_key)).sum(-2, keepdim=True)  # the team's, [E, T, 1, 1]
         stats = {}
+        if info.horizon_ends_game:
+            batch.set(("next", "terminated"), batch.get(("next", "done")).clone())
+        if info.training_reward is not None:
+            reward = info.training_reward(batch, self.cfg)
+            stats["train/training_return_per_env_step"] = reward[..., 0, 0].mean().item()
+            batch.set(("next", "agents", "reward"), reward)
         if info.cooperative and info.shaped_reward_key is not None:
             shaped = batch.get(("next", *info.shaped_reward_key)).sum(-2, keepdim=True)
             lam = self.shaping_coefficient(frames_done)
@@ -320,7 +335,6 @@ class Experiment:
             stats["train/shaping_coefficient"] = lam
             stats["train/shaped_return_per_env_step"] = shaped.mean().item()
         done = batch.get(("next", "done")).squeeze(-1)
-        agent_reward = batch.get(("next", *info.sparse_reward_key)).squeeze(-1)
         returns, policies = self.tracker.update(agent_reward, done, batch.get(("agents", "policy_id"))[:, 0])
         if not returns.shape[0]:
             return stats
@@ -352,8 +366,18 @@ class Experiment:
         grouped = batch.reshape(workers, blocks, -1, steps)  # worker, block, env in block, time
         return grouped.transpose(1, 3).reshape(-1, blocks)
 
+    def _learner_view(self, batch: TensorDictBase) -> TensorDictBase:
+        """The batch GAE and PPO read: slot 0's rows alone when ``learner_slot_only``, else all of it (no copy)."""
+        if not self.learner_slot_only:
+            return batch
+        view = batch.exclude("agents", ("next", "agents"))
+        view.set("agents", batch.get("agents")[..., :1])
+        view.set(("next", "agents"), batch.get(("next", "agents"))[..., :1])
+        return view
+
     def _ppo(self, batch: TensorDictBase) -> dict:
         cfg, it = self.cfg, self.iteration
+        batch = self._learner_view(batch)
         self.loss.compute_advantage(batch)
         rb = self.ppo_buffer
         rb.empty()
@@ -567,9 +591,22 @@ def env_setup(cfg: DictConfig) -> tuple[Callable[..., EnvBase], EnvInfo]:
     from envs.pommerman.observations import FEATURIZED_DIM, FEATURIZED_SCALE
     from envs.pommerman.simple_agent import SimpleAgent
 
+    shaped = any(pommerman_option(cfg, name) != default for name, default in POMMERMAN_SHAPING.items())
     make = partial(pommerman_env, device=cfg.device)
     return make, EnvInfo(FEATURIZED_DIM, NUM_ACTIONS, MAX_STEPS, ("agents", "reward"), None, cooperative=False,
-                         scripted_opponent=partial(SimpleAgent, 1), observation_scale=FEATURIZED_SCALE)
+                         scripted_opponent=partial(SimpleAgent, 1), observation_scale=FEATURIZED_SCALE,
+                         horizon_ends_game=True, training_reward=pommerman_training_reward if shaped else None)
+
+
+def pommerman_option(cfg: DictConfig, name: str):
+    """``cfg.pommerman.<name>``, or the env's own value for configs written before the option existed."""
+    return OmegaConf.select(cfg, f"pommerman.{name}", default=POMMERMAN_SHAPING[name])
+
+
+def pommerman_training_reward(batch: TensorDictBase, cfg: DictConfig) -> torch.Tensor:
+    from torchrl_p2r.shaping import training_reward
+
+    return training_reward(batch, pommerman_option(cfg, "timeout_reward"), pommerman_option(cfg, "powerup_reward"))
 
 
 def build_experiment(cfg: DictConfig, run_dir: Path) -> Experiment:

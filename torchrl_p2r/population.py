@@ -53,6 +53,26 @@ def route(policy_id: torch.Tensor, num_policies: int) -> tuple[torch.Tensor, tor
     return order, position, width
 
 
+def grouped_view(rows: torch.Tensor, policy_id: torch.Tensor, num_policies: int) -> tuple[torch.Tensor, bool] | None:
+    """``rows [N, D]`` as ``[A, N / A, D]`` without a copy, when ``policy_id`` comes in one of two layouts.
+
+    Policy-major (rows of policy 0, then of policy 1, ...: a collection batch against a scripted
+    opponent) gives a reshape, interleaved (row ``i`` is policy ``i % A``: a PPO minibatch of
+    block-major items) a transposed view, which batched matmul reads with strides. Returns the view and
+    whether it is the interleaved one, or ``None`` for any other layout (rows are then gathered).
+    """
+    total = policy_id.numel()
+    if total == 0 or total % num_policies:
+        return None
+    per_policy = total // num_policies
+    index = torch.arange(total, device=policy_id.device)
+    if torch.equal(policy_id, index // per_policy):
+        return rows.view(num_policies, per_policy, -1), False
+    if torch.equal(policy_id, index % num_policies):
+        return rows.view(per_policy, num_policies, -1).transpose(0, 1), True
+    return None
+
+
 class StackedMLP(nn.Module):
     """``num_policies`` MLPs of one shape with stacked parameters; ``forward(x, policy_id)`` routes rows.
 
@@ -97,6 +117,12 @@ class StackedMLP(nn.Module):
             raise ValueError(f"x {tuple(x.shape)} and policy_id {tuple(policy_id.shape)} must share leading dims")
         lead, num_policies = x.shape[:-1], self.num_policies
         rows, ids = x.reshape(-1, x.shape[-1]), policy_id.reshape(-1)
+        grouped = grouped_view(rows, ids, num_policies)
+        if grouped is not None:  # no gather of the (wide) input rows, no scatter of the output
+            h, interleaved = grouped
+            h = self._layers(h)
+            h = h.transpose(0, 1) if interleaved else h
+            return h.reshape(*lead, self.out_features)
         order, position, width = route(ids, num_policies)
         if position is None:
             h = rows[order].reshape(num_policies, width, -1)
@@ -104,14 +130,19 @@ class StackedMLP(nn.Module):
             sorted_id = ids[order]
             h = rows.new_zeros(num_policies, width, rows.shape[-1])
             h[sorted_id, position] = rows[order]
+        h = self._layers(h)
+        h = h.reshape(-1, self.out_features) if position is None else h[sorted_id, position]
+        out = torch.empty_like(h).index_copy_(0, order, h)
+        return out.reshape(*lead, self.out_features)
+
+    def _layers(self, h: torch.Tensor) -> torch.Tensor:
+        """``[A, n, in_features]`` → ``[A, n, out_features]``, one batched matmul per layer."""
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
             h = torch.baddbmm(b, h, w)
             if i < last:
                 h = self.activation(h)
-        h = h.reshape(-1, self.out_features) if position is None else h[sorted_id, position]
-        out = torch.empty_like(h).index_copy_(0, order, h)
-        return out.reshape(*lead, self.out_features)
+        return h
 
     def member(self, index: int) -> nn.Sequential:
         """Policy ``index`` as a plain ``nn.Sequential`` of ``nn.Linear`` (a copy, for checks and export)."""
@@ -131,6 +162,11 @@ class NonFiniteError(FloatingPointError):
     """A NaN or infinity where training cannot go on (an observation, a loss, an embedding)."""
 
 
+def with_embedding(features: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
+    """``features ⊕ embedding`` on the last dim; without an encoder the embedding is empty and no copy is made."""
+    return torch.cat([features, embedding], -1) if embedding.shape[-1] else features
+
+
 class PopulationActor(nn.Module):
     """Logits ``[..., 2, K]`` from own observation ⊕ partner embedding, per agent, by its policy.
 
@@ -147,25 +183,34 @@ class PopulationActor(nn.Module):
         if not torch.isfinite(observation).all():
             raise NonFiniteError(f"the observation has {(~torch.isfinite(observation)).sum().item()} NaN/inf value(s)")
         obs = observation.flatten(policy_id.ndim) * self.obs_scale
-        return self.net(torch.cat([obs, partner_embedding], -1), policy_id)
+        return self.net(with_embedding(obs, partner_embedding), policy_id)
+
+
+CRITIC_INPUTS = ("joint", "own")
 
 
 class PopulationCritic(nn.Module):
-    """Centralised value per agent: own observation ⊕ partner's observation ⊕ partner embedding.
+    """Value per agent from own observation ⊕ partner's observation (``joint``) ⊕ partner embedding.
 
-    Both agents' views together are the global state, ordered from the valued agent's side, so one
-    critic per policy serves either slot.
+    ``joint``: both agents' views together are the global state, ordered from the valued agent's side,
+    so one critic per policy serves either slot (MAPPO's centralised critic). ``own``: the agent's own
+    observation only, for envs whose observation already shows the whole game (Pommerman's does);
+    it halves the critic's input and lets a batch hold the learner's slot alone.
     """
 
-    def __init__(self, num_policies, observation_dim, embedding_dim, num_cells, obs_scale):
+    def __init__(self, num_policies, observation_dim, embedding_dim, num_cells, obs_scale, critic_input="joint"):
         super().__init__()
+        if critic_input not in CRITIC_INPUTS:
+            raise ValueError(f"critic_input={critic_input!r}; allowed: {CRITIC_INPUTS}")
+        self.joint = critic_input == "joint"
         self.register_buffer("obs_scale", torch.as_tensor(obs_scale, dtype=torch.float32))  # [] or [D]
-        self.net = StackedMLP(num_policies, 2 * observation_dim + embedding_dim, 1, num_cells)
+        self.net = StackedMLP(num_policies, (1 + self.joint) * observation_dim + embedding_dim, 1, num_cells)
 
     def forward(self, observation, partner_embedding, policy_id):
         obs = observation.flatten(policy_id.ndim) * self.obs_scale
-        both = torch.cat([obs, obs.flip(-2)], -1)  # the agent dim is -2: [..., 2, D]
-        return self.net(torch.cat([both, partner_embedding], -1), policy_id)
+        if self.joint:
+            obs = torch.cat([obs, obs.flip(-2)], -1)  # the agent dim is -2: [..., 2, D]
+        return self.net(with_embedding(obs, partner_embedding), policy_id)
 
 
 def random_derangement(n: int, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -266,6 +311,7 @@ class Population(nn.Module):
         obs_scale: float = 1.0,
         action_spec=None,
         scripted_opponent: nn.Module | None = None,
+        critic_input: str = "joint",
     ):
         super().__init__()
         if num_policies < 2:
@@ -288,7 +334,7 @@ class Population(nn.Module):
             spec=action_spec,
         )
         self.critic = TensorDictModule(
-            PopulationCritic(num_policies, observation_dim, embedding_dim, critic_cells, obs_scale),
+            PopulationCritic(num_policies, observation_dim, embedding_dim, critic_cells, obs_scale, critic_input),
             in_keys=[obs_key, PARTNER_EMBEDDING, POLICY_ID],
             out_keys=[(AGENTS, "state_value")],
         )

@@ -25,6 +25,7 @@ model:
   actor_cells: [64, 64]
   critic_cells: [64, 64]
   obs_scale: 0.25          # featurized Overcooked features are small integers; this keeps inputs O(1)
+  critic_input: joint      # joint: own ⊕ partner observation (MAPPO's centralised critic) | own: own observation only
 ppo:
   lr: 2.5e-3
   epochs: 4
@@ -37,6 +38,9 @@ ppo:
   max_grad_norm: 0.5
 shaping:
   horizon_frames: 2_000_000  # shaped reward weight anneals linearly from 1 to 0 over this many frames
+pommerman:                 # the training reward's shaping; the logged score and win rate stay the env's sparse reward
+  timeout_reward: -1.0     # paid to each agent when a game reaches step 800 with both alive (the env's: -1, as dying)
+  powerup_reward: 0.0      # paid to an agent for the step it moves onto a power-up
 p2r:
   mode: ens                # con | dis | ens
   embedding_dim: 8

@@ -1,0 +1,26 @@
+# MAPPO against Pommerman's scripted SimpleAgent (slot 1), the recipe's defaults with the overrides below.
+#   python recipes/mappo_p2r.py --config-name pommerman_simple_agent
+defaults:
+  - mappo_p2r
+  - _self_
+
+env: pommerman
+opponent: simple_agent
+# One fixed opponent has nothing to tell apart: its embedding is the table row kept at the origin, so P2R would
+# condition on a constant. Without the encoder its representation steps are saved.
+encoder: none
+num_envs: 512
+steps_per_batch: 64
+frames: 10_485_760            # 320 iterations of 512 x 64
+checkpoint_every: 10
+model:
+  obs_scale: 1.0              # the env's FEATURIZED_SCALE already brings every feature to [0, 1]
+  critic_input: own           # the observation shows the whole board; slot 1 then drops out of GAE and PPO
+ppo:
+  lr: 5.0e-4
+  epochs: 4
+  minibatches: 4
+pommerman:
+  timeout_reward: 0.0
+eval:
+  episodes_per_policy: 128
