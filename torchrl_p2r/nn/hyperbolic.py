@@ -98,58 +98,53 @@ class _ReluMLPCPU(torch.autograd.Function):
         need_grad = grad_enabled and any(ctx.needs_input_grad)  # needs_input_grad is set under no_grad too
         s = None if scale is None else float(scale)
         x = u.detach().reshape(-1, u.shape[-1])
-        inputs, vs, coefs = [], [], []
+        layers = []  # per layer: input (tensor), then v, bias, output and coefficients as numpy arrays
         for i, (w, b) in enumerate(zip(weights, biases)):
             hidden = i < len(weights) - 1
             v = torch.mm(x, w.detach().t())
             if i == 0 and s is not None:
                 v.mul_(s)
-            out = torch.empty_like(v)
-            coef = np.empty((_nk.N_COEF if need_grad else 2, v.shape[0]))
-            _nk.layer_forward(v.numpy(), b.detach().view(1, -1).numpy(), c, max_frac, hidden, hidden, need_grad, out.numpy(), coef)
-            inputs.append(x)
-            vs.append(v)
-            coefs.append(coef)
-            x = out
+            v_np, b_np = v.numpy(), b.detach().numpy().reshape(1, -1)
+            out_np = np.empty_like(v_np)
+            coef = np.empty((_nk.N_COEF if need_grad else 2, v_np.shape[0]))
+            _nk.layer_forward(v_np, b_np, c, max_frac, hidden, hidden, need_grad, out_np, coef)
+            layers.append((x, v_np, b_np, out_np, coef))
+            x = torch.from_numpy(out_np)
         if need_grad:
-            ctx.save_for_backward(u, *params)  # for autograd's in-place checks; the pass's own tensors are on ctx
-            ctx.inputs, ctx.vs, ctx.coefs, ctx.s, ctx.c = inputs, vs, coefs, s, c
+            ctx.save_for_backward(u, *params)  # for autograd's in-place checks; the pass's own arrays are on ctx
+            ctx.layers, ctx.s, ctx.c = layers, s, c
         return x.view(*u.shape[:-1], x.shape[-1])
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, g_out):
         _, *params = ctx.saved_tensors
-        weights, biases = params[0::2], params[1::2]
+        weights = params[0::2]
         need_u, need_s, *need_params = ctx.needs_input_grad[:2] + ctx.needs_input_grad[5:]
         grads = [None] * len(params)
-        g_u = g_s = None
+        g_s = None
         g = g_out.reshape(-1, g_out.shape[-1]).contiguous()
         for i in reversed(range(len(weights))):
-            w, b, x, v = weights[i], biases[i], ctx.inputs[i], ctx.vs[i]
+            x, v_np, b_np, out_np, coef = ctx.layers[i]
             hidden = i < len(weights) - 1
             need_w, need_b = need_params[2 * i], need_params[2 * i + 1]
-            g_v = torch.empty_like(v)
-            g_b = torch.empty(1, v.shape[1], dtype=v.dtype) if need_b else v.new_empty(0, 0)
-            out = ctx.inputs[i + 1] if hidden else v  # the ReLU's output (its mask), or unused
-            _nk.layer_backward(
-                g.numpy(), v.numpy(), b.detach().view(1, -1).numpy(), out.numpy(), ctx.coefs[i], ctx.c, hidden,
-                True, need_b, g_v.numpy(), g_b.numpy(),
-            )
+            g_v_np = np.empty_like(v_np)
+            g_b_np = np.empty_like(b_np) if need_b else b_np[:0]
+            _nk.layer_backward(g.numpy(), v_np, b_np, out_np, coef, ctx.c, hidden, True, need_b, g_v_np, g_b_np)
+            g_v = torch.from_numpy(g_v_np)
             if need_b:
-                grads[2 * i + 1] = g_b.view(b.shape)
+                grads[2 * i + 1] = torch.from_numpy(g_b_np).view(-1)
             scaled = i == 0 and ctx.s is not None  # v = s x Wᵀ
             if need_w or (scaled and need_s):
                 g_w = g_v.t().mm(x)
                 if scaled and need_s:
-                    g_s = (g_w * w.detach()).sum()
+                    g_s = (g_w * weights[i].detach()).sum()
                 grads[2 * i] = g_w.mul_(ctx.s) if scaled else g_w
             if i or need_u:
-                g = g_v.mm(w.detach())
+                g = g_v.mm(weights[i].detach())
                 if scaled:
                     g.mul_(ctx.s)
-        if need_u:
-            g_u = g.view(g_out.shape[:-1] + (g.shape[-1],))
+        g_u = g.view(g_out.shape[:-1] + (g.shape[-1],)) if need_u else None
         return (g_u, g_s, None, None, None, *grads)
 
 
@@ -197,10 +192,10 @@ class HyperbolicMLP(nn.Module):
 
     def _runs_compiled(self, u: torch.Tensor) -> bool:
         """ReLU, CPU tensors of one float dtype, every layer with its bias: one compiled node (:class:`_ReluMLPCPU`)."""
-        return (
-            type(self.activation) is nn.ReLU and geometry._compiled(u)
-            and all(layer.bias is not None and geometry._compiled(u, layer.weight) and geometry._compiled(u, layer.bias)
-                    for layer in self.layers)
+        if type(self.activation) is not nn.ReLU or not geometry._compiled(u):
+            return False
+        return all(
+            layer.bias is not None and t.is_cpu and t.dtype == u.dtype for layer in self.layers for t in (layer.weight, layer.bias)
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
