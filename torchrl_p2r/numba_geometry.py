@@ -32,15 +32,23 @@ N_COEF = 9
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"reassoc"})
-def _row_sums(v, b, i, bi):
-    """‖v_i‖², ⟨v_i, b_bi⟩ and ‖b_bi‖² in the input's precision (reassociated: vectorised)."""
+def _layer_sums(v, b, c, r, p, q):
+    """Per row: r = max(√c‖v‖, 1e-15), p = 2c⟨v,b⟩, q = c‖b‖² (sums in the input's precision, reassociated)."""
     zero = v.dtype.type(0)
-    vv, vb, bb = zero, zero, zero
-    for j in range(v.shape[1]):
-        vv += v[i, j] * v[i, j]
-        vb += v[i, j] * b[bi, j]
-        bb += b[bi, j] * b[bi, j]
-    return vv, vb, bb
+    sqrt_c = math.sqrt(c)
+    for i in range(v.shape[0]):
+        bi = 0 if b.shape[0] == 1 else i
+        vv, vb, bb = zero, zero, zero
+        for j in range(v.shape[1]):
+            vv += v[i, j] * v[i, j]
+            vb += v[i, j] * b[bi, j]
+            bb += b[bi, j] * b[bi, j]
+        if math.isfinite(vv) and math.isfinite(vb):
+            norm, vb64 = math.sqrt(float(vv)), float(vb)
+        else:
+            norm, vb64 = _row_sums_scaled(v, b, i, bi)
+        r[i] = max(sqrt_c * norm, _TINY)
+        p[i], q[i] = 2.0 * c * vb64, c * float(bb)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -80,16 +88,7 @@ def layer_forward(v, b, c, m, tangent, relu, need_grad, out, coef):
     """
     n = v.shape[0]
     r, p, q, t, log_factor = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.ones(n)
-    sqrt_c = math.sqrt(c)
-    for i in range(n):
-        bi = 0 if b.shape[0] == 1 else i
-        vv, vb, bb = _row_sums(v, b, i, bi)
-        if math.isfinite(vv) and math.isfinite(vb):
-            norm, vb64 = math.sqrt(float(vv)), float(vb)
-        else:
-            norm, vb64 = _row_sums_scaled(v, b, i, bi)
-        r[i] = max(sqrt_c * norm, _TINY)
-        p[i], q[i] = 2.0 * c * vb64, c * float(bb)
+    _layer_sums(v, b, c, r, p, q)
     for i in range(n):
         t[i] = math.tanh(r[i])
     if tangent:  # the log factor artanh(ζ')/ζ' at the projected radius ζ'
@@ -133,39 +132,32 @@ def layer_forward(v, b, c, m, tangent, relu, need_grad, out, coef):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"reassoc"})
-def _grad_sums(g, v, b, out, i, bi, relu):
-    zero = v.dtype.type(0)
-    ga, gb = zero, zero
-    for j in range(v.shape[1]):
-        gj = g[i, j] if not relu or out[i, j] > 0 else zero
-        ga += gj * v[i, j]
-        gb += gj * b[bi, j]
-    return ga, gb
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
 def layer_backward(g, v, b, out, coef, c, relu, need_v, need_b, g_v, g_b):
-    """Gradients of :func:`layer_forward`: ``g_v`` per row; ``g_b`` per row, or summed into its single row."""
+    """Gradients of :func:`layer_forward`: ``g_v`` per row; ``g_b`` per row, or summed into its single row.
+    (Sums and the gradient's linear combinations may be reassociated.)"""
     dtype = v.dtype.type
     zero = dtype(0)
     two_c = 2.0 * c
     acc = np.zeros(g_b.shape, dtype=np.float64)
     for i in range(v.shape[0]):
         bi = 0 if b.shape[0] == 1 else i
-        ga, gb = _grad_sums(g, v, b, out, i, bi, relu)
+        ga, gb = zero, zero
+        for j in range(v.shape[1]):
+            gj = g[i, j] if not relu or out[i, j] > 0 else zero
+            ga += gj * v[i, j]
+            gb += gj * b[bi, j]
         ga, gb = float(ga), float(gb)
-        cf = coef[:, i]
-        h = ga * cf[ALPHA] + gb * cf[BETA]  # ⟨g, out⟩
-        g_r = h * cf[RHO] + ga * cf[U1] - 2.0 * gb * cf[U2]
-        g_p = two_c * (h * cf[PI] + ga * cf[U3])
+        h = ga * coef[ALPHA, i] + gb * coef[BETA, i]  # ⟨g, out⟩
+        g_r = h * coef[RHO, i] + ga * coef[U1, i] - 2.0 * gb * coef[U2, i]
+        g_p = two_c * (h * coef[PI, i] + ga * coef[U3, i])
         if need_v:
-            alpha, gr, gp = dtype(cf[ALPHA]), dtype(g_r), dtype(g_p)
+            alpha, gr, gp = dtype(coef[ALPHA, i]), dtype(g_r), dtype(g_p)
             for j in range(v.shape[1]):
                 gj = g[i, j] if not relu or out[i, j] > 0 else zero
                 g_v[i, j] = gj * alpha + gr * v[i, j] + gp * b[bi, j]
         if need_b:
-            g_q = two_c * (h * cf[SIGMA] + ga * cf[KA])
-            beta = cf[BETA]
+            g_q = two_c * (h * coef[SIGMA, i] + ga * coef[KA, i])
+            beta = coef[BETA, i]
             for j in range(v.shape[1]):
                 gj = float(g[i, j]) if not relu or out[i, j] > 0 else 0.0
                 acc[bi, j] += gj * beta + g_p * float(v[i, j]) + g_q * float(b[bi, j])
