@@ -443,29 +443,29 @@ class _GyromidpointCPU(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x, weights, c: float, max_frac: float):
         *batch, n, d = x.shape
-        x3 = x.detach().reshape(-1, n, d).contiguous()
+        x3 = x.detach().contiguous().numpy().reshape(-1, n, d)
         if weights is None:
-            w2 = x3.new_ones(x3.shape[:2])
+            w2 = np.ones(x3.shape[:2], dtype=x3.dtype)
         else:  # bool weights (0/1) are read as bytes
-            w2 = weights.detach().view(torch.uint8) if weights.dtype == torch.bool else weights.detach().to(x.dtype)
-            w2 = w2.reshape(x3.shape[:2]).contiguous()
-        out = torch.empty((*batch, d), dtype=x.dtype)
-        _nk.midpoint_forward(x3.numpy(), w2.numpy(), c, max_frac, out.view(-1, d).numpy())
-        ctx.save_for_backward(x3, w2)
-        ctx.constants = (c, max_frac, x.shape, None if weights is None else weights.shape)
-        return out
+            w = weights.detach().view(torch.uint8) if weights.dtype == torch.bool else weights.detach().to(x.dtype)
+            w2 = w.contiguous().numpy().reshape(x3.shape[:2])
+        out = np.empty((x3.shape[0], d), dtype=x3.dtype)
+        _nk.midpoint_forward(x3, w2, c, max_frac, out)
+        ctx.save_for_backward(x, weights)  # for autograd's in-place checks; the kernel reads the arrays on ctx
+        ctx.arrays, ctx.constants = (x3, w2), (c, max_frac, x.shape, None if weights is None else weights.shape)
+        return torch.from_numpy(out).view(*batch, d)
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, g_out):
-        x3, w2 = ctx.saved_tensors
-        c, max_frac, x_shape, w_shape = ctx.constants
+        ctx.saved_tensors  # raises if x or weights were modified in place since the forward pass
+        (x3, w2), (c, max_frac, x_shape, w_shape) = ctx.arrays, ctx.constants
         need_w = w_shape is not None and ctx.needs_input_grad[1]
-        g_x = torch.empty_like(x3)
-        g_w = torch.empty_like(w2) if need_w else w2.new_empty(0, 0)
-        g2 = g_out.reshape(x3.shape[0], x3.shape[2]).contiguous()
-        _nk.midpoint_backward(g2.numpy(), x3.numpy(), w2.numpy(), c, max_frac, need_w, g_x.numpy(), g_w.numpy())
-        return g_x.view(x_shape), g_w.view(w_shape) if need_w else None, None, None
+        g_x = np.empty_like(x3)
+        g_w = np.empty(w2.shape if need_w else (0, 0), dtype=x3.dtype)
+        g2 = g_out.contiguous().numpy().reshape(x3.shape[0], x3.shape[2])
+        _nk.midpoint_backward(g2, x3, w2, c, max_frac, need_w, g_x, g_w)
+        return torch.from_numpy(g_x).view(x_shape), torch.from_numpy(g_w).view(w_shape) if need_w else None, None, None
 
 
 def gyromidpoint(x: torch.Tensor, weights: torch.Tensor | None = None, c=1.0) -> torch.Tensor:
