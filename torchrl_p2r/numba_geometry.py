@@ -2,9 +2,9 @@
 
 On CPU the torch versions in geometry.py spend their time dispatching ~100 ops on [rows, 1] tensors per layer
 (forward + backward), not computing: for small batches that made the hyperbolic encoder ~4x the cost of a
-Euclidean MLP. Here each row's work is one pass of a compiled loop: the row's two reductions, its scalar math in
-float64, and its output, with the backward's per-row coefficients written in the same pass. The torch versions
-stay for other devices and as the reference the tests compare with.
+Euclidean MLP. Here a layer is a few compiled passes over its rows: the rows' reductions, their scalar math in
+float64 (the backward's per-row coefficients included), and the output; the backward is one pass. The torch
+versions stay for other devices and as the reference the tests compare with.
 
 Möbius layer (see geometry._MobiusLayer for the algebra): with r = √c‖v‖ (at least 1e-15), p = 2c⟨v,b⟩,
 q = c‖b‖², y = min(tanh r, m), a = y/r, the output is ``α v + β b``,
@@ -26,7 +26,7 @@ import numba
 import numpy as np
 
 _TINY = 1e-15
-# columns of the per-row coefficient array
+# rows of the per-row coefficient array coef [N_COEF, rows]
 ALPHA, BETA, RHO, PI, U1, U2, U3, KA, SIGMA = range(9)
 N_COEF = 9
 
