@@ -120,3 +120,20 @@ def test_relu_mlp_as_one_compiled_node_equals_layer_by_layer(scale, monkeypatch)
     u = (torch.randn(2, 3, 5, dtype=torch.float64) * 1.5).requires_grad_()
     max_frac = g._max_radius_fraction(torch.float64)
     assert torch.autograd.gradcheck(lambda u, s, *params: _ReluMLPCPU.apply(u, s, 0.8, max_frac, True, *params), (u, s, *params))
+
+
+def test_relu_mlp_compiled_node_with_frozen_weights(monkeypatch):
+    """Frozen weights (only the input scale and the biases learn): the compiled node returns just those gradients."""
+    torch.manual_seed(3)
+    mlp = HyperbolicMLP(4, [5], 3, c=1.2).double()
+    for i, layer in enumerate(mlp.layers):
+        random_bias_(layer, 0.4, seed=40 + i)
+        layer.weight.requires_grad_(False)
+    u = torch.randn(6, 4, dtype=torch.float64) * 2
+    s = torch.tensor(0.8, dtype=torch.float64, requires_grad=True)
+    inputs = [s, *(layer.bias for layer in mlp.layers)]
+    got = torch.autograd.grad(mlp.forward_tangent(u, s).sum(), inputs)
+    monkeypatch.setattr(HyperbolicMLP, "_runs_compiled", lambda self, u: False)
+    want = torch.autograd.grad(mlp.forward_tangent(u, s).sum(), inputs)
+    for a, b in zip(got, want):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)

@@ -139,7 +139,8 @@ class _ReluMLPCPU(torch.autograd.Function):
                 g_w = g_v.t().mm(x)
                 if scaled and need_s:
                     g_s = (g_w * weights[i].detach()).sum()
-                grads[2 * i] = g_w.mul_(ctx.s) if scaled else g_w
+                if need_w:
+                    grads[2 * i] = g_w.mul_(ctx.s) if scaled else g_w
             if i or need_u:
                 g = g_v.mm(weights[i].detach())
                 if scaled:
