@@ -142,3 +142,35 @@ def test_config_file_trains_against_simple_agent_end_to_end(tmp_path):
     log = run_dir / "logs" / "scalars"
     assert len((log / "train" / "training_return_per_env_step.csv").read_text().splitlines()) == 3
     assert len((log / "ppo" / "loss_objective.csv").read_text().splitlines()) == 3
+
+
+def test_egocentric_view_is_the_board_around_the_agent():
+    from torchrl_p2r.egocentric import EgocentricView
+
+    radius, side = 2, 5
+    view = EgocentricView(radius)
+    obs = torch.zeros(1, 2, FEATURIZED_DIM, dtype=torch.uint8)
+    obs[0, 0, plane_cell("own", 0)] = 1  # agent 0 in the top-left corner (0, 0)
+    obs[0, 1, plane_cell("own", 9)] = 1  # agent 1 on (1, 1)
+    obs[0, :, plane_cell("bomb", 8)] = 1  # a bomb on (1, 0), life 7
+    obs[0, :, plane_cell("bomb_life", 8)] = 7
+    obs[0, 0, plane_cell("enemy", 9)] = 1
+    obs[0, :, -4:] = torch.tensor([1, 2, 0, 51], dtype=torch.uint8)
+    out = view(obs)
+    assert out.shape == (1, 2, view.out_features) and view.out_features == 13 * side * side + 64 + 4
+    window = out[0, :, : 13 * side * side].view(2, 13, side, side)
+    planes = [p for p in PLANES if p != "own"]
+    rigid, bomb, life, enemy = (window[:, planes.index(p)] for p in ("rigid", "bomb", "bomb_life", "enemy"))
+    # agent 0 at the centre (2, 2): rows and columns above/left of the board read as rigid wall
+    assert rigid[0, :2].eq(1).all() and rigid[0, :, :2].eq(1).all() and rigid[0, 2:, 2:].eq(0).all()
+    assert bomb[0, 3, 2] == 1 and life[0, 3, 2] == 7 and bomb[0].sum() == 1
+    assert enemy[0, 3, 3] == 1  # the enemy one row down and one column right
+    # agent 1 at (1, 1): the bomb one column left, the wall two rows above / two columns left
+    assert bomb[1, 2, 1] == 1 and life[1, 2, 1] == 7
+    assert rigid[1, 0].eq(1).all() and rigid[1, :, 0].eq(1).all() and rigid[1, 1:, 1:].eq(0).all()
+    # then the enemy plane in board coordinates and the scalars
+    assert out[0, 0, 13 * side * side + 9] == 1 and out[0, 0, -4:].tolist() == [1, 2, 0, 51]
+    scale = view.scale.view(1, 1, -1)
+    assert torch.allclose((out * scale)[0, 0, -4:], torch.tensor([0.1, 0.2, 0.0, 0.2]))
+    assert torch.allclose((out * scale)[0, 0, : 13 * side * side].view(13, side, side)[planes.index("bomb_life"), 3, 2],
+                          torch.tensor(0.7))

@@ -19,11 +19,12 @@ ENCODERS = ("p2r", "none")
 MODES = ("con", "dis", "ens")
 LOGGERS = ("csv", "wandb")
 OPPONENTS = ("population", "simple_agent")
+OBSERVATIONS = {"overcooked": ("flat",), "pommerman": ("flat", "egocentric")}  # what the networks read, per env
 POMMERMAN_SHAPING = {"timeout_reward": -1.0, "powerup_reward": 0.0}  # option: the env's own value
 
 
-def _choice(cfg, key: str, allowed) -> None:
-    value = OmegaConf.select(cfg, key)
+def _choice(cfg, key: str, allowed, default=None) -> None:
+    value = OmegaConf.select(cfg, key, default=default)
     if value not in allowed:
         raise ConfigError(f"{key}={value!r} is not allowed; choose one of {', '.join(map(str, allowed))}")
 
@@ -60,7 +61,9 @@ def validate_config(cfg: DictConfig) -> None:
     _choice(cfg, "opponent", OPPONENTS)
     if cfg.opponent == "simple_agent" and cfg.env != "pommerman":
         raise ConfigError(f"opponent=simple_agent needs env=pommerman, got env={cfg.env!r}")
-    _choice(cfg, "model.critic_input", CRITIC_INPUTS)
+    # defaults: what runs saved before these options did
+    _choice(cfg, "model.critic_input", CRITIC_INPUTS, default="joint")
+    _choice(cfg, "model.observation", OBSERVATIONS[cfg.env], default="flat")
     _pommerman_shaping(cfg)
     population = _positive_int(cfg, "population", 2)
     workers = max(1, _positive_int(cfg, "collector.workers", 0))

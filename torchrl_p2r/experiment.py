@@ -18,7 +18,7 @@ import json
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 
@@ -73,6 +73,8 @@ class EnvInfo:
     horizon_ends_game: bool = False
     # (batch, cfg) -> the training reward ("next", "agents", "reward"); None: the env's (or Overcooked's shaping)
     training_reward: Callable | None = None
+    # model.observation -> a module re-reading the observation for the networks (with its own scale); flat: none
+    features: dict = field(default_factory=lambda: {"flat": None})
 
 
 def check_finite(value: torch.Tensor, what: str, iteration: int) -> None:
@@ -186,15 +188,19 @@ class Experiment:
         encoder, repr_loss = make_representation() if make_representation is not None else (None, None)
         embedding_dim = encoder.embedding_dim if encoder is not None else 0
         probe = make_env(num_envs=self.envs_per_worker, seed=cfg.seed)
+        features = env_info.features.get(cfg.model.get("observation", "flat"))
+        observation_dim = env_info.observation_dim if features is None else features.out_features
+        observation_scale = env_info.observation_scale if features is None else features.scale
         self.population = Population(
             cfg.population,
             self.envs_per_worker,
-            env_info.observation_dim,
+            observation_dim,
             env_info.num_actions,
             embedding_dim,
             actor_cells=tuple(cfg.model.actor_cells),
             critic_cells=tuple(cfg.model.critic_cells),
-            obs_scale=cfg.model.obs_scale * env_info.observation_scale,
+            obs_scale=cfg.model.obs_scale * observation_scale,
+            features=features,
             action_spec=probe.full_action_spec_unbatched[probe.action_key],
             scripted_opponent=env_info.scripted_opponent(seed=cfg.seed) if cfg.opponent == "simple_agent" else None,
             critic_input=cfg.model.get("critic_input", "joint"),
@@ -590,12 +596,14 @@ def env_setup(cfg: DictConfig) -> tuple[Callable[..., EnvBase], EnvInfo]:
     from envs.pommerman.constants import MAX_STEPS, NUM_ACTIONS
     from envs.pommerman.observations import FEATURIZED_DIM, FEATURIZED_SCALE
     from envs.pommerman.simple_agent import SimpleAgent
+    from torchrl_p2r.egocentric import EgocentricView
 
     shaped = any(pommerman_option(cfg, name) != default for name, default in POMMERMAN_SHAPING.items())
     make = partial(pommerman_env, device=cfg.device)
     return make, EnvInfo(FEATURIZED_DIM, NUM_ACTIONS, MAX_STEPS, ("agents", "reward"), None, cooperative=False,
                          scripted_opponent=partial(SimpleAgent, 1), observation_scale=FEATURIZED_SCALE,
-                         horizon_ends_game=True, training_reward=pommerman_training_reward if shaped else None)
+                         horizon_ends_game=True, training_reward=pommerman_training_reward if shaped else None,
+                         features={"flat": None, "egocentric": EgocentricView()})
 
 
 def pommerman_option(cfg: DictConfig, name: str):

@@ -162,6 +162,16 @@ class NonFiniteError(FloatingPointError):
     """A NaN or infinity where training cannot go on (an observation, a loss, an embedding)."""
 
 
+def scaled(observation: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """``observation * scale`` in float32; a converted copy scaled in place is ~3x faster for uint8 input."""
+    return observation.to(torch.float32, copy=True).mul_(scale)
+
+
+def read_features(observation: torch.Tensor, features: nn.Module | None, agent_dims: int) -> torch.Tensor:
+    """``[*agent_dims, F]``: the observation flattened per agent, re-read by ``features`` if given."""
+    return observation.flatten(agent_dims) if features is None else features(observation)
+
+
 def with_embedding(features: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
     """``features ⊕ embedding`` on the last dim; without an encoder the embedding is empty and no copy is made."""
     return torch.cat([features, embedding], -1) if embedding.shape[-1] else features
@@ -171,18 +181,20 @@ class PopulationActor(nn.Module):
     """Logits ``[..., 2, K]`` from own observation ⊕ partner embedding, per agent, by its policy.
 
     A non-finite observation raises :class:`NonFiniteError` here, before it can turn into NaN
-    probabilities inside the sampler.
+    probabilities inside the sampler. ``features`` (optional) re-reads the observation first (e.g.
+    :class:`~torchrl_p2r.egocentric.EgocentricView`); ``observation_dim`` is then its output size.
     """
 
-    def __init__(self, num_policies, observation_dim, embedding_dim, num_actions, num_cells, obs_scale):
+    def __init__(self, num_policies, observation_dim, embedding_dim, num_actions, num_cells, obs_scale, features=None):
         super().__init__()
         self.register_buffer("obs_scale", torch.as_tensor(obs_scale, dtype=torch.float32))  # [] or [D]
+        self.features = features
         self.net = StackedMLP(num_policies, observation_dim + embedding_dim, num_actions, num_cells, out_scale=0.01)
 
     def forward(self, observation, partner_embedding, policy_id):
-        if not torch.isfinite(observation).all():
+        if observation.is_floating_point() and not torch.isfinite(observation).all():
             raise NonFiniteError(f"the observation has {(~torch.isfinite(observation)).sum().item()} NaN/inf value(s)")
-        obs = observation.flatten(policy_id.ndim) * self.obs_scale
+        obs = scaled(read_features(observation, self.features, policy_id.ndim), self.obs_scale)
         return self.net(with_embedding(obs, partner_embedding), policy_id)
 
 
@@ -198,16 +210,18 @@ class PopulationCritic(nn.Module):
     it halves the critic's input and lets a batch hold the learner's slot alone.
     """
 
-    def __init__(self, num_policies, observation_dim, embedding_dim, num_cells, obs_scale, critic_input="joint"):
+    def __init__(self, num_policies, observation_dim, embedding_dim, num_cells, obs_scale, critic_input="joint",
+                 features=None):
         super().__init__()
         if critic_input not in CRITIC_INPUTS:
             raise ValueError(f"critic_input={critic_input!r}; allowed: {CRITIC_INPUTS}")
         self.joint = critic_input == "joint"
         self.register_buffer("obs_scale", torch.as_tensor(obs_scale, dtype=torch.float32))  # [] or [D]
+        self.features = features
         self.net = StackedMLP(num_policies, (1 + self.joint) * observation_dim + embedding_dim, 1, num_cells)
 
     def forward(self, observation, partner_embedding, policy_id):
-        obs = observation.flatten(policy_id.ndim) * self.obs_scale
+        obs = scaled(read_features(observation, self.features, policy_id.ndim), self.obs_scale)
         if self.joint:
             obs = torch.cat([obs, obs.flip(-2)], -1)  # the agent dim is -2: [..., 2, D]
         return self.net(with_embedding(obs, partner_embedding), policy_id)
@@ -312,6 +326,7 @@ class Population(nn.Module):
         action_spec=None,
         scripted_opponent: nn.Module | None = None,
         critic_input: str = "joint",
+        features: nn.Module | None = None,
     ):
         super().__init__()
         if num_policies < 2:
@@ -321,7 +336,7 @@ class Population(nn.Module):
         self.conditioning = PartnerConditioning(num_envs, num_policies, embedding_dim, scripted_opponent is not None)
         self.scripted_opponent = scripted_opponent
         actor_module = TensorDictModule(
-            PopulationActor(num_policies, observation_dim, embedding_dim, num_actions, actor_cells, obs_scale),
+            PopulationActor(num_policies, observation_dim, embedding_dim, num_actions, actor_cells, obs_scale, features),
             in_keys=[obs_key, PARTNER_EMBEDDING, POLICY_ID],
             out_keys=[(AGENTS, "logits")],
         )
@@ -334,7 +349,8 @@ class Population(nn.Module):
             spec=action_spec,
         )
         self.critic = TensorDictModule(
-            PopulationCritic(num_policies, observation_dim, embedding_dim, critic_cells, obs_scale, critic_input),
+            PopulationCritic(num_policies, observation_dim, embedding_dim, critic_cells, obs_scale, critic_input,
+                             features),
             in_keys=[obs_key, PARTNER_EMBEDDING, POLICY_ID],
             out_keys=[(AGENTS, "state_value")],
         )

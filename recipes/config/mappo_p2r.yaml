@@ -26,6 +26,7 @@ model:
   critic_cells: [64, 64]
   obs_scale: 0.25          # featurized Overcooked features are small integers; this keeps inputs O(1)
   critic_input: joint      # joint: own ⊕ partner observation (MAPPO's centralised critic) | own: own observation only
+  observation: flat        # flat: the env's observation | egocentric (pommerman): a window centred on the agent
 ppo:
   lr: 2.5e-3
   epochs: 4
