@@ -104,9 +104,12 @@ def load_config(*overrides):
 
 @pytest.mark.parametrize("overrides, message", [
     (["model.critic_input=both"], "model.critic_input='both' is not allowed; choose one of joint, own"),
+    (["model.observation=grid"], "model.observation='grid' is not allowed; choose one of flat, egocentric"),
+    (["env=overcooked", "opponent=population"], "model.observation='egocentric' is not allowed; choose one of flat"),
     (["pommerman.timeout_reward=none"], "pommerman.timeout_reward='none' must be a finite number"),
     (["pommerman.powerup_reward=.inf"], "pommerman.powerup_reward=inf must be a finite number"),
-    (["env=overcooked", "opponent=population", "pommerman.timeout_reward=-1", "pommerman.powerup_reward=0.1"],
+    (["env=overcooked", "opponent=population", "model.observation=flat", "pommerman.timeout_reward=-1",
+      "pommerman.powerup_reward=0.1"],
      "pommerman.powerup_reward=0.1 shapes Pommerman's reward; it needs env=pommerman"),
 ])
 def test_bad_training_options_fail_naming_the_option(overrides, message):
@@ -142,6 +145,8 @@ def test_config_file_trains_against_simple_agent_end_to_end(tmp_path):
     log = run_dir / "logs" / "scalars"
     assert len((log / "train" / "training_return_per_env_step.csv").read_text().splitlines()) == 3
     assert len((log / "ppo" / "loss_objective.csv").read_text().splitlines()) == 3
+    elapsed = [float(line.split(",")[1]) for line in (log / "time" / "elapsed_s.csv").read_text().splitlines()]
+    assert len(elapsed) == 3 and 0 < elapsed[0] < elapsed[1] < elapsed[2]  # the run's wall time at each iteration
 
 
 def test_egocentric_view_is_the_board_around_the_agent():

@@ -238,6 +238,7 @@ class Experiment:
             batch_size=items // cfg.ppo.minibatches,
         )
         self.iteration = 0
+        self.elapsed_s = 0.0  # wall time of the iterations done, over every session of the run
         self.log_dir = self.run_dir / LOG_NAME
         if (self.run_dir / CHECKPOINT).exists():
             self._load(self.run_dir / CHECKPOINT)
@@ -275,6 +276,7 @@ class Experiment:
     def state_dict(self) -> dict:
         state = {
             "iteration": self.iteration,
+            "elapsed_s": self.elapsed_s,
             "population": self.population.state_dict(),
             "rl_optimizer": self.rl_optimizer.state_dict(),
             "schedule": self.schedule.state_dict(),
@@ -300,6 +302,7 @@ class Experiment:
                     f"{key}={self.cfg.get(key)!r}; resume with the run's own config"
                 )
         self.iteration = state["iteration"]
+        self.elapsed_s = state.get("elapsed_s", 0.0)  # absent from checkpoints written before it was logged
         self.population.load_state_dict(state["population"])
         self.rl_optimizer.load_state_dict(state["rl_optimizer"])
         self.schedule.load_state_dict(state["schedule"])
@@ -435,6 +438,7 @@ class Experiment:
         bar = tqdm(total=self.iterations, initial=self.iteration, desc="iterations", unit="it", dynamic_ncols=True)
         last_return = float("nan")
         t0 = time.perf_counter()
+        session_start, elapsed_before = t0, self.elapsed_s
         batches = iter(collector)
         try:
             while True:
@@ -464,8 +468,10 @@ class Experiment:
                         "time/collect_s": t_collect,
                         "time/train_s": t_train,
                         "time/fps": self.frames_per_batch / max(t_collect + t_train, 1e-9),
+                        "time/elapsed_s": elapsed_before + time.perf_counter() - session_start,
                     }
                 )
+                self.elapsed_s = stats["time/elapsed_s"]
                 self.logger.log_metrics(stats, step=self.iteration)
                 last_return = stats.get("train/sparse_return", last_return)
                 bar.set_postfix(sparse_return=f"{last_return:.1f}", refresh=False)

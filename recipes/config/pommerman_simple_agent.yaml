@@ -16,8 +16,10 @@ checkpoint_every: 10
 model:
   obs_scale: 1.0              # the env's FEATURIZED_SCALE already brings every feature to [0, 1]
   critic_input: own           # the observation shows the whole board; slot 1 then drops out of GAE and PPO
+  observation: egocentric     # the board re-read around the agent: a rule learnt on one cell holds on every cell
 ppo:
-  lr: 5.0e-4
+  lr: 1.0e-3
+  entropy_coeff: 0.005
   epochs: 4
   minibatches: 4
 pommerman:
