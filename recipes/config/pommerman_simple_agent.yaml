@@ -11,7 +11,7 @@ opponent: simple_agent
 encoder: none
 num_envs: 512
 steps_per_batch: 64
-frames: 10_485_760            # 320 iterations of 512 x 64
+frames: 5_242_880             # 160 iterations of 512 x 64: about 18 minutes on a shared 2-core CPU
 checkpoint_every: 10
 model:
   obs_scale: 1.0              # the env's FEATURIZED_SCALE already brings every feature to [0, 1]
