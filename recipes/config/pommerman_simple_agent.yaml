@@ -1,7 +1,8 @@
 # MAPPO against Pommerman's scripted SimpleAgent (slot 1), the recipe's defaults with the overrides below.
 #   python recipes/mappo_p2r.py --config-name pommerman_simple_agent
-# Measured on the shared 2-core CPU (seed 0): win rate vs SimpleAgent 0.80 on 256 test games at the end, past 0.5 in
-# training after ~2.6M frames (7 min); 14.7 min wall in all.
+# Measured on the shared 2-core CPU (seed 0): win rate vs SimpleAgent 0.84 on 256 test games at the end, past 0.5 in
+# training after ~2.1M frames (6 min); 14.6 min wall in all. The training reward is the env's own sparse reward
+# (pommerman.timeout_reward=0 made no measurable difference: 0.58 either way at 2.95M frames).
 defaults:
   - mappo_p2r
   - _self_
@@ -24,7 +25,5 @@ ppo:
   entropy_coeff: 0.005
   epochs: 4
   minibatches: 4
-pommerman:
-  timeout_reward: 0.0
 eval:
   episodes_per_policy: 128
