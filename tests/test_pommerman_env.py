@@ -14,6 +14,7 @@ from envs.pommerman import constants as C
 from envs.pommerman.forward_model import step
 from envs.pommerman.observations import (FEATURIZED_DIM, FEATURIZED_SCALE, STATE_DIM, STATE_SCALE, bomb_maps,
                                         decode_state, featurized, global_state)
+from envs.pommerman import numba_observations
 from envs.pommerman.numba_observations import observe
 from envs.pommerman.state import MalformedStateError, load_records, to_records
 
@@ -185,7 +186,9 @@ def test_featurized_observation_matches_the_state():
     assert torch.equal(obs[:, 0, -1].long(), state["step_count"] * 255 // 800)
 
 
-def test_compiled_observations_equal_the_tensor_ones():
+@pytest.mark.parametrize("parallel_from", [0, 10**9])  # games shared out over numba's threads, or not
+def test_compiled_observations_equal_the_tensor_ones(parallel_from, monkeypatch):
+    monkeypatch.setattr(numba_observations, "PARALLEL_FROM", parallel_from)
     state = load_records(_recorded_states())
     for max_steps in (800, 37):  # the progress byte, also past max_steps
         state["step_count"] = torch.arange(len(state)) * 13

@@ -41,6 +41,32 @@ def test_reachability_counts_wood_as_passable_and_rigid_as_blocking():
     assert unreachable_passages(board) == 64 - 5
 
 
+def _unreachable_by_grid_flood_fill(board):
+    """The acceptance count computed the plain way: a flood fill over [8,8] grids, one neighbour shift at a time."""
+    grid = board.view(-1, 8, 8)
+    open_cells = grid != C.RIGID
+    seen = torch.zeros_like(open_cells)
+    seen[:, 6, 6] = open_cells[:, 6, 6]
+    while True:
+        grown = seen.clone()
+        grown[:, 1:] |= seen[:, :-1]
+        grown[:, :-1] |= seen[:, 1:]
+        grown[:, :, 1:] |= seen[:, :, :-1]
+        grown[:, :, :-1] |= seen[:, :, 1:]
+        grown &= open_cells
+        if torch.equal(grown, seen):
+            return ((grid == C.PASSAGE) & ~seen).flatten(1).sum(1)
+        seen = grown
+
+
+def test_bitboard_reachability_equals_a_grid_flood_fill():
+    gen = torch.Generator().manual_seed(0)
+    for rigid_share in (0.2, 0.4, 0.6):  # random boards, not only generated ones: walls anywhere, edges included
+        board = torch.where(torch.rand(2000, 64, generator=gen) < rigid_share, C.RIGID,
+                            torch.randint(0, 3, (2000, 64), generator=gen))
+        assert torch.equal(unreachable_passages(board), _unreachable_by_grid_flood_fill(board))
+
+
 def test_generator_is_seeded_and_varied():
     a, ia = _boards(1, 64)
     b, ib = _boards(1, 64)

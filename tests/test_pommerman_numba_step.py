@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from envs.pommerman import constants as C
+from envs.pommerman import numba_step
 from envs.pommerman.board_generator import BoardPool
 from envs.pommerman.forward_model import TIE, WIN, step
 from envs.pommerman.numba_step import STATE_DTYPES, step_
@@ -47,7 +48,10 @@ def one_torch_thread():
     torch.set_num_threads(threads)
 
 
-def test_random_play_is_bit_identical_to_the_torch_step(one_torch_thread):
+@pytest.mark.parametrize("dispatch", ["calling thread", "parallel tasks"])
+def test_random_play_is_bit_identical_to_the_torch_step(one_torch_thread, dispatch, monkeypatch):
+    if dispatch == "parallel tasks":  # small batches run on the calling thread unless told otherwise
+        monkeypatch.setattr(numba_step, "PARALLEL_FROM", 0)
     E, steps, max_steps = 256, 1000, 60  # a short limit so that games also end by timeout
     gen = torch.Generator().manual_seed(0)
     pool = BoardPool(gen, size=1024)
@@ -90,7 +94,8 @@ def test_random_play_is_bit_identical_to_the_torch_step(one_torch_thread):
     assert all(v > 0 for v in seen.values()), seen
 
 
-def test_results_do_not_depend_on_the_thread_count():
+def test_results_do_not_depend_on_the_thread_count(monkeypatch):
+    """Serially on the calling thread, in parallel tasks on one numba thread and on all of them: the same games."""
     threads = numba.get_num_threads()
     E = 300  # not a multiple of the games per parallel task
     gen = torch.Generator().manual_seed(1)
@@ -100,9 +105,10 @@ def test_results_do_not_depend_on_the_thread_count():
     try:
         for k in range(300):
             act = _actions(E, gen)
-            numba.set_num_threads(1)
+            monkeypatch.setattr(numba_step, "PARALLEL_FROM", E + 1)
             r1, d1, res1 = step_(one, act)
-            numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+            monkeypatch.setattr(numba_step, "PARALLEL_FROM", 0)
+            numba.set_num_threads(1 + k % 2 * (numba.config.NUMBA_NUM_THREADS - 1))  # 1 or all, by turns
             r2, d2, res2 = step_(many, act)
             _assert_same_state(many, one, k)
             assert torch.equal(r1, r2) and torch.equal(d1, d2) and torch.equal(res1, res2)

@@ -36,23 +36,39 @@ def neighbours(mask: torch.Tensor) -> torch.Tensor:
     return out
 
 
-def reachable_from(start: torch.Tensor, open_cells: torch.Tensor) -> torch.Tensor:
-    """Flood fill: [E,8,8] start cells grown through open cells until nothing changes."""
-    seen = start & open_cells
-    while True:
-        grown = seen | (neighbours(seen) & open_cells)
-        if torch.equal(grown, seen):
-            return seen
-        seen = grown
+# Bitboards: bit k of an int64 is cell k, so a flood-fill step over every board is four shifts of one [E] tensor.
+_BIT = torch.arange(C.NUM_CELLS)
+_COL0 = sum(1 << (r * _N) for r in range(_N))
+_COL7_SIGNED = (_COL0 << (_N - 1)) - (1 << 64)  # bit 63 set: the int64 value is negative
+_NOT_COL0, _NOT_COL7 = ~_COL0, ~_COL7_SIGNED
+_BELOW_TOP_ROW = (1 << (C.NUM_CELLS - _N)) - 1  # clears what an arithmetic right shift copies into the top row
+
+
+def _bitboards(mask: torch.Tensor) -> torch.Tensor:
+    """[E,64] bool -> [E] int64 with bit k set where cell k is."""
+    return (mask.long() << _BIT.to(mask.device)).sum(1)
+
+
+def _popcount(bits: torch.Tensor) -> torch.Tensor:
+    return ((bits[:, None] >> _BIT.to(bits.device)) & 1).sum(1)
+
+
+def _grow(bits: torch.Tensor) -> torch.Tensor:
+    """The cells 4-adjacent to a set cell, as bitboards (no wrap from one row's edge to the next row)."""
+    return ((bits << _N) | ((bits >> _N) & _BELOW_TOP_ROW)
+            | ((bits << 1) & _NOT_COL0) | ((bits >> 1) & _NOT_COL7))
 
 
 def unreachable_passages(board: torch.Tensor) -> torch.Tensor:
     """[E,64] boards -> [E] count of Passage cells that agent 1's cell (6,6) cannot reach; wood passes, rigid blocks."""
-    grid = board.view(-1, _N, _N)
-    start = torch.zeros_like(grid, dtype=torch.bool)
-    start[:, 6, 6] = True
-    seen = reachable_from(start, grid != C.RIGID)
-    return ((grid == C.PASSAGE) & ~seen).flatten(1).sum(1)
+    open_cells = _bitboards(board != C.RIGID)
+    seen = open_cells & (1 << (6 * _N + 6))
+    while True:  # flood fill until nothing grows (at most 63 rounds)
+        grown = seen | (_grow(seen) & open_cells)
+        if torch.equal(grown, seen):
+            break
+        seen = grown
+    return _popcount(_bitboards(board == C.PASSAGE) & ~seen)
 
 
 def _draw(num: int, generator: torch.Generator, device) -> torch.Tensor:

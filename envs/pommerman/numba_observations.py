@@ -12,6 +12,7 @@ import torch
 
 from . import constants as C
 from . import numba_threads  # noqa: F401  (before the first parallel kernel runs)
+from .numba_step import PARALLEL_FROM
 from .observations import BOARD_PLANE_VALUES, DTYPE, FEATURIZED_DIM, PROGRESS_MAX, SHARED_DIM, STATE_DIM
 
 _N = C.NUM_CELLS
@@ -26,7 +27,8 @@ def _observe(board, flame_max, bomb_pos, bomb_life, bomb_blast, bomb_dir, agent_
              step_count, max_steps, plane_of_value, feat, state):
     for e in numba.prange(board.shape[0]):
         s = state[e]
-        s[:SHARED_DIM + 2 * _N] = 0
+        for k in range(SHARED_DIM + 2 * _N):  # explicit loops: numba's slice assignment checks for overlap
+            s[k] = 0
         for c in range(_N):
             k = plane_of_value[board[e, c]]
             if k >= 0:
@@ -49,8 +51,10 @@ def _observe(board, flame_max, bomb_pos, bomb_life, bomb_blast, bomb_dir, agent_
         s[tail + 8] = progress
         for i in range(2):
             f = feat[e, i]
-            f[:SHARED_DIM] = s[:SHARED_DIM]
-            f[SHARED_DIM:tail] = 0
+            for k in range(SHARED_DIM):
+                f[k] = s[k]
+            for k in range(SHARED_DIM, tail):
+                f[k] = 0
             f[SHARED_DIM + agent_pos[e, i]] = 1
             if alive[e, 1 - i]:
                 f[SHARED_DIM + _N + agent_pos[e, 1 - i]] = 1
@@ -58,6 +62,9 @@ def _observe(board, flame_max, bomb_pos, bomb_life, bomb_blast, bomb_dir, agent_
             f[tail + 1] = blast[e, i]
             f[tail + 2] = can_kick[e, i]
             f[tail + 3] = progress
+
+
+_observe_serial = numba.njit(cache=True, nogil=True)(_observe.py_func)  # for batches too small to share out
 
 
 def observe(state, max_steps: int = C.MAX_STEPS) -> tuple[torch.Tensor, torch.Tensor]:
@@ -70,5 +77,6 @@ def observe(state, max_steps: int = C.MAX_STEPS) -> tuple[torch.Tensor, torch.Te
     feat = torch.empty(E, C.NUM_AGENTS, FEATURIZED_DIM, dtype=DTYPE)
     arrays = [state[k].numpy() for k in ("board", "flame_max", "bomb_pos", "bomb_life", "bomb_blast", "bomb_dir",
                                          "agent_pos", "alive", "ammo", "blast", "can_kick", "step_count")]
-    _observe(*arrays, max_steps, _PLANE_OF_VALUE, feat.numpy(), critic.numpy())
+    kernel = _observe if E >= PARALLEL_FROM else _observe_serial
+    kernel(*arrays, max_steps, _PLANE_OF_VALUE, feat.numpy(), critic.numpy())
     return feat, critic

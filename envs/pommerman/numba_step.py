@@ -40,6 +40,9 @@ _BOMB_KEYS = ("bomb_pos", "bomb_life", "bomb_blast", "bomb_dir", "bomb_owner", "
 _NEIGHBOURS = C.NEIGHBOURS.numpy()  # [65, 6]: the cell each action leads to, OFF_BOARD past the edge
 _WORDS = C.NUM_CELLS // 8  # a flame grid row read as 8 uint64 words: games without flames skip them at once
 _GAMES_PER_TASK = 64  # games per parallel task: each task allocates its scratch once
+# Starting numba's parallel workers costs ~0.2 ms a call, the time of ~1000 games' steps on one thread: smaller
+# batches are stepped on the calling thread.
+PARALLEL_FROM = 1024
 
 _OFF, _RIGID, _WOOD, _PASSAGE, _BOMB, _FLAMES = C.OFF_BOARD, C.RIGID, C.WOOD, C.PASSAGE, C.BOMB, C.FLAMES
 _EXTRA, _RANGE, _KICK = C.EXTRA_BOMB, C.INCR_RANGE, C.KICK
@@ -472,6 +475,10 @@ def step_(state: TensorDict, actions: torch.Tensor, max_steps: int = C.MAX_STEPS
     result = torch.empty(E, dtype=torch.int64)
     arrays = [state.get(key).numpy() for key in STATE_DTYPES]  # views: the kernel writes into the state
     flame_words = [grid.view(np.uint64) for grid in arrays[1:3]]  # the same memory, 8 cells a word
-    _step_all(*arrays[:3], *flame_words, *arrays[3:], actions.contiguous().numpy(), max_steps,
-              rewards.numpy(), done.numpy(), result.numpy(), _NEIGHBOURS)
+    args = (*arrays[:3], *flame_words, *arrays[3:], actions.contiguous().numpy(), max_steps,
+            rewards.numpy(), done.numpy(), result.numpy(), _NEIGHBOURS)
+    if E < PARALLEL_FROM:
+        _step_games(0, E, *args)
+    else:
+        _step_all(*args)
     return rewards, done, result
