@@ -81,6 +81,20 @@ def test_runs_end_to_end_and_writes_results(tmp_path, method):
         assert "cluster_ratio" not in summary and not (tmp_path / "final_embeddings.pt").exists()
 
 
+def test_collapsed_test_embeddings_give_an_undefined_ratio_not_a_crash(tmp_path, monkeypatch):
+    """A representation that puts every test episode at one point (seen with P2R-CON) has no cluster ratio: the run
+    finishes and records why, instead of losing the run at its last step."""
+    exp = toy_experiment(toy_config("frames=320"), tmp_path)
+    evaluate = exp.method.evaluate
+    monkeypatch.setattr(exp.method, "evaluate", lambda batch: {**(out := evaluate(batch)),
+                                                               "embedding": torch.zeros_like(out["embedding"])})
+    summary = exp.run()
+    assert summary["cluster_ratio"] is None
+    assert "inter distance 0" in summary["cluster_ratio_undefined"]
+    saved = json.loads((tmp_path / "final_embeddings.json").read_text())
+    assert saved["cluster_ratio"] is None and "inter distance 0" in saved["cluster_ratio_undefined"]
+
+
 def test_representation_updates_change_the_table_and_no_rl_gradient_reaches_the_encoder(tmp_path):
     exp = toy_experiment(toy_config("frames=320"), tmp_path)
     table = exp.population.conditioning.embedding_table
@@ -184,6 +198,8 @@ def test_nan_loss_stops_the_run_naming_the_iteration(tmp_path):
         (["+encoder=none"], "the option is now method="),
         (["method=vae"], "Could not find .method/vae."),
         (["method=carl", "carl.segment_len=1"], "carl.segment_len=1 must be >= 2"),
+        (["population=4", "init_seeds=[0,1,2]"], "init_seeds=.0, 1, 2. must be null or a non-empty list of integers whose length divides population=4"),
+        (["init_seeds=[0.5]"], "init_seeds=.0.5. must be null"),
     ],
 )
 def test_bad_config_fails_at_start_naming_the_option_and_makes_no_directory(tmp_path, overrides, message):

@@ -63,6 +63,36 @@ def test_population_actor_and_critic_match_per_policy_networks():
 
 
 @pytest.mark.parametrize("n", [2, 3, 5, 10])
+def _member_parameters(pop, index):
+    stacks = [m for m in pop.modules() if isinstance(m, StackedMLP)]
+    return torch.cat([p[index].flatten() for m in stacks for p in [*m.weights, *m.biases]])
+
+
+def test_init_seeds_draw_each_group_from_its_own_seed_alone():
+    def population(n):
+        return Population(n, n, 5, 4, 2, actor_cells=(8,), critic_cells=(8,))
+
+    torch.manual_seed(0)
+    four = population(4)
+    four.initialise_from_seeds([7, 9])
+    torch.manual_seed(123)  # the global RNG plays no part
+    six = population(6)
+    six.initialise_from_seeds([7, 9, 11])
+    # group g is a function of its seed only: policies {0, 1} from 7 and {2, 3} from 9 in both populations
+    for i in range(4):
+        torch.testing.assert_close(_member_parameters(four, i), _member_parameters(six, i), rtol=0, atol=0)
+    assert not torch.equal(_member_parameters(six, 0), _member_parameters(six, 1))  # drawn one after the other
+    assert not torch.equal(_member_parameters(six, 0), _member_parameters(six, 2))
+    # the same bounds as the default init (nn.Linear's, the last layer scaled down)
+    default = population(6)
+    for mine, theirs in zip([m for m in six.modules() if isinstance(m, StackedMLP)],
+                            [m for m in default.modules() if isinstance(m, StackedMLP)]):
+        for a, b in zip(mine.weights, theirs.weights):
+            assert a.abs().max() <= b.abs().max() * 1.05 and a.abs().max() >= b.abs().max() * 0.8
+    with pytest.raises(ValueError, match="init_seeds=\\[1, 2, 3, 4\\] must be a non-empty list whose length divides the population \\(6\\)"):
+        six.initialise_from_seeds([1, 2, 3, 4])
+
+
 def test_random_derangement_is_a_derangement(n):
     g = torch.Generator().manual_seed(n)
     seen = set()

@@ -73,6 +73,12 @@ def validate_config(cfg: DictConfig) -> None:
             f"num_envs={num_envs} must be a multiple of population x collector.workers = {population} x {workers}"
             " (every worker's envs are split into one block per policy)"
         )
+    seeds = OmegaConf.select(cfg, "init_seeds")
+    if seeds is not None:
+        if (not OmegaConf.is_list(seeds) or not len(seeds)
+                or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds) or population % len(seeds)):
+            raise ConfigError(f"init_seeds={seeds!r} must be null or a non-empty list of integers whose length divides "
+                              f"population={population} (e.g. init_seeds=[0,1,2,3,4] with population=10)")
     per_batch = num_envs * steps
     if frames % per_batch:
         raise ConfigError(

@@ -140,7 +140,10 @@ class Experiment:
             scripted_opponent=task.scripted_opponent,
             critic_input=option(cfg, "model.critic_input", "joint"),
             matmul_dtype=MATMUL_DTYPES[choice(cfg, "model.matmul_dtype", tuple(MATMUL_DTYPES), default="float32")],
-        ).to(cfg.device)
+        )
+        if option(cfg, "init_seeds", None) is not None:
+            self.population.initialise_from_seeds(cfg.init_seeds)
+        self.population.to(cfg.device)
         # Against a scripted opponent slot 1 takes no part in PPO; with an own-observation critic nothing needs
         # its rows either, so GAE and PPO run on slot 0 alone (half the work) instead of masking slot 1.
         self.learner_slot_only = task.scripted_opponent is not None and option(cfg, "model.critic_input", "joint") == "own"
@@ -515,13 +518,20 @@ class Experiment:
         if embeddings:
             z, labels = embeddings["embedding"].cpu(), embeddings["policy_id"].cpu()
             chosen = torch.randperm(z.shape[0], generator=self.generator)[:CRPB_POLICIES].sort().values
-            value = None  # the intra-policy term needs two test trajectories per policy
+            value, undefined = None, None  # the intra-policy term needs two test trajectories per policy
             if z.shape[1] >= 2:
-                value = float(self.method.cluster_ratio(z[chosen], labels[chosen]))
+                try:
+                    value = float(self.method.cluster_ratio(z[chosen], labels[chosen]))
+                except ValueError as err:  # e.g. every embedding at one point: a measured collapse, not a crash
+                    undefined = str(err)
                 result["cluster_ratio"] = value
                 result["cluster_space"] = self.method.space
+                if undefined:
+                    result["cluster_ratio_undefined"] = undefined
             record = {"cluster_ratio": value, "space": self.method.space, "policies_in_ratio": chosen.tolist(),
                       "embedding": z, "policy_id": labels}
+            if undefined:
+                record["cluster_ratio_undefined"] = undefined
             torch.save(record, self.run_dir / "final_embeddings.pt")
             (self.run_dir / "final_embeddings.json").write_text(json.dumps(
                 {**record, "embedding": z.tolist(), "policy_id": labels.tolist()}))

@@ -95,16 +95,26 @@ class StackedMLP(nn.Module):
         sizes = [in_features, *num_cells, out_features]
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
+        self.bounds = []
         for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:])):
             # nn.Linear's default init, drawn for all policies at once; the last layer is scaled down
             # (out_scale) so a fresh actor starts near uniform, as PPO implementations usually do.
             bound = 1.0 / math.sqrt(fan_in)
             if i == len(sizes) - 2:
                 bound *= out_scale
+            self.bounds.append(bound)
             self.weights.append(nn.Parameter(torch.empty(num_policies, fan_in, fan_out).uniform_(-bound, bound)))
             self.biases.append(nn.Parameter(torch.empty(num_policies, 1, fan_out).uniform_(-bound, bound)))
         self.activation = activation()
         self._plan_cache = None  # (policy ids, routing plan) of the last call
+
+    @torch.no_grad()
+    def reset_member(self, index: int, generator: torch.Generator) -> None:
+        """Redraw policy ``index``'s parameters (the same init) from ``generator``."""
+        for weight, bias, bound in zip(self.weights, self.biases, self.bounds):
+            for p in (weight, bias):
+                drawn = torch.empty(p.shape[1:], dtype=p.dtype).uniform_(-bound, bound, generator=generator)
+                p[index].copy_(drawn)
 
     @property
     def in_features(self) -> int:
@@ -471,6 +481,22 @@ class Population(nn.Module):
             in_keys=[obs_key, PARTNER_EMBEDDING, POLICY_ID],
             out_keys=[(AGENTS, "state_value")],
         )
+
+    def initialise_from_seeds(self, seeds) -> None:
+        """Policies drawn in ``len(seeds)`` equal consecutive groups, group ``g`` from ``seeds[g]`` alone (appendix
+        B.3: 10 agents from 5 seeds, 2 per seed); within a group the policies are drawn one after the other, so they
+        differ. A group's initial weights do not depend on the population size or on the other seeds."""
+        seeds = [int(s) for s in seeds]
+        if not seeds or self.num_policies % len(seeds):
+            raise ValueError(f"init_seeds={seeds} must be a non-empty list whose length divides the population "
+                             f"({self.num_policies})")
+        per_group = self.num_policies // len(seeds)
+        stacks = [m for m in self.modules() if isinstance(m, StackedMLP)]
+        for g, seed in enumerate(seeds):
+            generator = torch.Generator().manual_seed(seed)
+            for index in range(g * per_group, (g + 1) * per_group):
+                for stack in stacks:
+                    stack.reset_member(index, generator)
 
     def collection_policy(self, conditioning: PartnerConditioning | None = None, before=(), after=()) -> TensorDictSequential:
         """Conditioning (``self.conditioning`` by default), ``before`` (e.g. an online encoder writing the

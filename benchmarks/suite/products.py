@@ -305,8 +305,9 @@ def table1(results: Results) -> Product:
             cell = results.cell(env, variant)
             record = results.embeddings(cell, "trained") if cell else None
             value = record.get("cluster_ratio") if record else None
-            if value is None:
-                line.append("—")
+            if value is None:  # not run, or run with every test embedding at one point (no ratio exists)
+                line.append("undefined (embeddings collapsed)" if record and record.get("cluster_ratio_undefined")
+                            else "—")
                 rows.append([env, P2R_MODES[variant], "", "", "", PAPER_TABLE1[env][variant], 0, 0])
                 continue
             boot = crpb_over_choices(record, cell.config["p2r"]["curvature"])

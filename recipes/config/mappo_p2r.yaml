@@ -11,6 +11,8 @@ defaults:
 
 population: 2              # A policies (>= 2); the paper uses 10
 seed: 0
+init_seeds: null           # e.g. [0,1,2,3,4]: the policies' initial weights in 5 equal groups, group g drawn from seed g
+                           # alone (appendix B.3: 10 agents from 5 seeds, 2 per seed); null: all from `seed`
 device: cpu
 threads: 1                 # torch intra-op threads; 1 is fastest for these small batched ops on a shared CPU
 frames: 3_072_000          # env frames (steps x envs); a multiple of num_envs * steps_per_batch
