@@ -53,7 +53,7 @@ JAXMARL_PACKAGES = ["jax[cpu]", "jaxmarl[algs]==0.2.0"]  # the newest jax worked
 JAXMARL_CLONE = "git clone https://github.com/FLAIROx/JaxMARL"
 DEFAULT_OURS = ["default=", "none=method=none"]
 # Population 10 needs num_envs a multiple of 10; 200 envs x 100 steps = 20,000 frames per iteration.
-DEFAULT_POMMERMAN = "env=pommerman population=10 num_envs=200 steps_per_batch=100 frames=2000000"
+DEFAULT_POMMERMAN = "env=pommerman population=10"  # the recipe's Pommerman defaults (what the suite runs)
 ROWS = ("ours", "jaxmarl", "pommerman")
 SCALARS = Path("logs") / "scalars"
 

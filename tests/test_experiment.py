@@ -161,6 +161,29 @@ def test_resume_is_exact_episodes_crossing_iterations(tmp_path, method):
         assert rows(tmp_path / "cut", name) == rows(tmp_path / "whole", name), name
 
 
+@pytest.mark.parametrize("method", [m for m in METHODS if m != "none"])
+def test_the_overlapped_representation_update_gives_the_sequential_results(tmp_path, method):
+    """overlap_representation runs the method's update in a second thread beside PPO's epochs; every logged value
+    (and the final weights) must be those of the sequential loop."""
+    runs = {}
+    for overlap in ("false", "true"):
+        exp = toy_experiment(toy_config("frames=640", f"overlap_representation={overlap}", method=method),
+                             tmp_path / overlap)
+        exp.run()
+        runs[overlap] = exp
+    names = sorted(str(p.relative_to(tmp_path / "false" / "logs" / "scalars"))[:-4]
+                   for p in (tmp_path / "false" / "logs" / "scalars").rglob("*.csv"))
+    assert any(n.startswith("repr/") for n in names)
+    for name in names:
+        if not name.startswith("time/"):
+            assert rows(tmp_path / "true", name) == rows(tmp_path / "false", name), name
+    for (k, a), b in zip(runs["false"].population.state_dict().items(), runs["true"].population.state_dict().values()):
+        assert torch.equal(a, b), k
+    for (k, a), b in zip(runs["false"].method.state_dict().items(), runs["true"].method.state_dict().values()):
+        if isinstance(a, torch.Tensor):
+            assert torch.equal(a, b), k
+
+
 def test_resume_refuses_a_different_population(tmp_path):
     toy_experiment(toy_config("frames=160"), tmp_path).run()
     with pytest.raises(IncompatibleCheckpointError, match="population"):

@@ -62,7 +62,6 @@ def test_population_actor_and_critic_match_per_policy_networks():
             torch.testing.assert_close(value[e, s], critic_net.member(p)(torch.cat([own, other, emb[e, s]])), rtol=1e-5, atol=1e-6)
 
 
-@pytest.mark.parametrize("n", [2, 3, 5, 10])
 def _member_parameters(pop, index):
     stacks = [m for m in pop.modules() if isinstance(m, StackedMLP)]
     return torch.cat([p[index].flatten() for m in stacks for p in [*m.weights, *m.biases]])
@@ -93,6 +92,7 @@ def test_init_seeds_draw_each_group_from_its_own_seed_alone():
         six.initialise_from_seeds([1, 2, 3, 4])
 
 
+@pytest.mark.parametrize("n", [2, 3, 5, 10])
 def test_random_derangement_is_a_derangement(n):
     g = torch.Generator().manual_seed(n)
     seen = set()

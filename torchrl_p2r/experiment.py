@@ -15,6 +15,8 @@ games in progress restart on resume).
 """
 from __future__ import annotations
 
+import concurrent.futures
+
 import json
 import time
 from collections.abc import Callable
@@ -344,11 +346,18 @@ class Experiment:
     def _ppo(self, batch: TensorDictBase) -> dict:
         """GAE, then ``ppo.epochs`` passes over the batch's learner rows in ``ppo.minibatches`` random minibatches;
         every minibatch holds the same number of rows of every policy (one batched matmul per layer)."""
+        return self._ppo_epochs(self._ppo_data(batch))
+
+    def _ppo_data(self, batch: TensorDictBase):
+        """GAE's inputs and targets; reads the method's ``next_embedding`` (an online encoder), so it comes before
+        the method's update."""
+        return self.loss.ppo_data(self._learner_view(batch), self.method.next_embedding, shifted=True)
+
+    def _ppo_epochs(self, data) -> dict:
         cfg, it = self.cfg, self.iteration
         lr = self.learning_rate((it - 1) * self.frames_per_batch)
         for group in self.rl_optimizer.param_groups:
             group["lr"] = lr
-        data = self.loss.ppo_data(self._learner_view(batch), self.method.next_embedding, shifted=True)
         size = data.rows_per_policy // cfg.ppo.minibatches
         sums: dict[str, torch.Tensor] = {}
         steps = 0
@@ -401,6 +410,11 @@ class Experiment:
         collector = self._make_collector(remaining)
         self.resumed_collector = None
         bar = tqdm(total=self.iterations, initial=self.iteration, desc="iterations", unit="it", dynamic_ncols=True)
+        # a second thread for the representation update (torch ops release the GIL, numba kernels are nogil): a
+        # second core hides its cost; the results are those of the sequential loop (the method draws from the
+        # loop's generator only, PPO from torch's global RNG)
+        overlap = (concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="representation")
+                   if option(cfg, "overlap_representation", False) and self.method.embedding_dim else None)
         last_return = float("nan")
         t0 = time.perf_counter()
         session_start, elapsed_before = t0, self.elapsed_s
@@ -418,9 +432,16 @@ class Experiment:
                 batch = batch.reshape(-1, batch.shape[-1])
                 stats = self._prepare(batch, frames_done)
                 t1 = time.perf_counter()
-                stats.update(self._ppo(batch))
-                t_ppo = time.perf_counter() - t1
-                stats.update(self._representation(batch))
+                data = self._ppo_data(batch)
+                if overlap is None:
+                    stats.update(self._ppo_epochs(data))
+                    t_ppo = time.perf_counter() - t1
+                    stats.update(self._representation(batch))
+                else:  # the method's update beside PPO's epochs: they share no parameter and no random stream
+                    representation = overlap.submit(self._representation, batch.copy())
+                    stats.update(self._ppo_epochs(data))
+                    t_ppo = time.perf_counter() - t1
+                    stats.update(representation.result())
                 t_train = time.perf_counter() - t1
                 self.population.conditioning.repair(random_derangement(cfg.population, self.generator))
                 collector.update_policy_weights_()
@@ -446,6 +467,8 @@ class Experiment:
                 t0 = time.perf_counter()
         finally:
             bar.close()
+            if overlap is not None:
+                overlap.shutdown(wait=True, cancel_futures=True)
             collector.shutdown()
         return self.finish()
 

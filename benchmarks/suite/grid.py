@@ -4,9 +4,9 @@ A cell is identified by the SHA-256 of its whole composed config (every default 
 and ``CELL_FORMAT``, so a changed option, a changed default or a changed cell protocol is a new cell, never a
 stale "done". The id shows the env and variant for people: ``<env>-<variant>-<hash[:12]>``.
 
-Appendix B.3 trains 10 agents from 5 seeds, 2 agents per seed; here one run of population 10 per cell. The loop
-seeds every policy from ``cfg.seed`` (see REPORT.md's request for ``init_seeds``), so the spread over "seeds" is
-the spread over the 5 groups of 2 policies, ``{2g, 2g + 1}``, read from the per-policy logs.
+Appendix B.3 trains 10 agents from 5 seeds, 2 agents per seed; here one run of population 10 per cell with
+``init_seeds=[0,1,2,3,4]``: policies ``{2g, 2g + 1}`` start from seed ``g`` alone, and the spread over seeds is the
+spread over those 5 groups, read from the per-policy logs.
 """
 from __future__ import annotations
 
@@ -44,17 +44,17 @@ TABLE_METHODS = ("p2r", "amf", "carl")  # the table route: a representation upda
 # Overcooked: the recipe's own batch shape and PPO options (recipes/config/mappo_p2r.yaml, tuned for the time to a
 # sparse return of 200), with 120 envs instead of 128 so that they split into the 10 policies' blocks: 120 envs x
 # steps_per_batch (50 today) = 6,000 frames per iteration.
-# Pommerman: the project's Pommerman network settings (recipes/config/pommerman_simple_agent.yaml: byte features
-# already scaled to [0, 1], egocentric view, own-observation critic since the observation is the whole board,
-# its PPO rate and entropy), 200 envs x 100 steps = 20,000 frames per iteration.
+# Pommerman: the recipe's Pommerman defaults (recipes/config/env/pommerman.yaml: 400 envs x 50 steps = 20,000 frames per
+# iteration, egocentric view, own-observation critic, bfloat16 products, its PPO options), the configuration whose
+# speed benchmarks/training_speed.py reports.
 FAMILY_OVERRIDES = {
     "overcooked": ("num_envs=120",),
-    "pommerman": ("num_envs=200", "steps_per_batch=100", "model.obs_scale=1.0", "model.observation=egocentric",
-                  "model.critic_input=own", "ppo.lr=1.0e-3", "ppo.entropy_coeff=0.005", "ppo.minibatches=4"),
+    "pommerman": (),
 }
-# population 10 (appendix B.3); 5 test episodes per policy in each slot: 10 test episodes per agent (the paper's
-# "10 test episodes of 5 random agents": Table 1 and Figs. 7 and 10)
-COMMON_OVERRIDES = ("population=10", "eval.episodes_per_policy=5")
+# population 10 from 5 seeds, 2 agents per seed (appendix B.3: policies {2g, 2g+1} drawn from seed g); 5 test episodes
+# per policy in each slot: 10 test episodes per agent (the paper's "10 test episodes of 5 random agents": Table 1 and
+# Figs. 7 and 10)
+COMMON_OVERRIDES = ("population=10", "init_seeds=[0,1,2,3,4]", "eval.episodes_per_policy=5")
 
 
 @dataclass(frozen=True)
@@ -87,14 +87,14 @@ def merged(*groups) -> tuple[str, ...]:
 SMOKE_METHOD = {m: tuple(f"{m}.{o}" for o in ("trajectories=4", "steps=1", "buffer_capacity=8",
                                               "interval_start_frames=400", "interval_max_frames=400"))
                 for m in TABLE_METHODS}  # a representation update in each of the 2 iterations
-SMOKE_SHAPE = ("population=4", "num_envs=8", "ppo.epochs=1", "ppo.minibatches=2", "eval.episodes_per_policy=2",
+SMOKE_SHAPE = ("population=4", "init_seeds=[0,1]", "num_envs=8", "ppo.epochs=1", "ppo.minibatches=2", "eval.episodes_per_policy=2",
                "snapshots=[0.5,1.0]", "model.actor_cells=[32]", "model.critic_cells=[32]")
 
 SCALES = {
     "smoke": Scale(
         "smoke", ("cramped_room", "pommerman"), ("p2r", "none"), {"overcooked": 2, "pommerman": 2},
         overrides={"overcooked": SMOKE_SHAPE + ("steps_per_batch=400",),  # an episode ends in every iteration
-                   "pommerman": merged(FAMILY_OVERRIDES["pommerman"], SMOKE_SHAPE, ("steps_per_batch=50",))},
+                   "pommerman": merged(SMOKE_SHAPE, ("steps_per_batch=50",))},
         method_overrides=SMOKE_METHOD, games_per_pairing=2, warmup_games_per_pairing=2,
         simple_agent_games_per_agent=4, simple_agent_warmup_games=2,
         note="proves the machinery, small enough for the tests: P2R and plain PPO on cramped_room and Pommerman "
@@ -116,13 +116,14 @@ SCALES = {
 
 # Seconds per training iteration at the shapes above (population 10): measured one cell at a time on this 2-core
 # machine when it was otherwise idle (2026-12-15; Overcooked at 120 x 50: none 0.42, P2R 0.64, AMF 0.58, CARL 0.90,
-# LIAM 1.37; Pommerman at 200 x 100: none 3.8, P2R 5.1, AMF 6.0, CARL 8.5, LIAM 8.3), doubled for two jobs sharing
-# the machine with other work. Under heavy outside load (load average 5-8) the same cells took 2-5x the idle
-# figures. P2R-CON/DIS as P2R. Used for the printed cost estimate and to start the longest cells first.
+# LIAM 1.37; Pommerman at 400 x 50 with the representation update beside PPO, benchmarks/pipeline_profile.py
+# env=pommerman population=10: none 1.55, P2R 1.85, AMF 2.16, CARL 2.85, LIAM 3.40), doubled for two jobs sharing
+# the machine. Under heavy outside load (load average 5-8) the same cells took 2-5x the idle figures. P2R-CON/DIS
+# as P2R. Used for the printed cost estimate and to start the longest cells first.
 MEASURED_FRAMES_PER_ITERATION = {"overcooked": 6_000, "pommerman": 20_000}
 SECONDS_PER_ITERATION = {
     "overcooked": {"none": 0.84, "p2r": 1.28, "amf": 1.16, "carl": 1.8, "liam": 2.74},
-    "pommerman": {"none": 7.6, "p2r": 10.2, "amf": 12.0, "carl": 17.0, "liam": 16.6},
+    "pommerman": {"none": 3.1, "p2r": 3.7, "amf": 4.3, "carl": 5.7, "liam": 6.8},
 }
 CELL_OVERHEAD_S = {"overcooked": 10.0, "pommerman": 30.0}  # setup, test episodes, the untrained map (P2R)
 # a Pommerman match game (both sides' forwards, warm-up games alike): 0.011 s measured between agents trained for 3

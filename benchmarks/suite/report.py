@@ -96,8 +96,8 @@ def matches_section(results: Results) -> list[str]:
 def protocol_section(scale: Scale) -> list[str]:
     return ["## Protocol", "",
             "- One run of population 10 per cell (smoke: 4); appendix B.3's 5 seeds x 2 agents are read as 5 seed "
-            "groups of policies {2g, 2g+1} of that run (the loop seeds every policy from `cfg.seed`: a config option "
-            "`init_seeds` would let each group start from its own seed).",
+            "groups of policies {2g, 2g+1} of that run, group g's initial weights drawn from seed g alone "
+            "(`init_seeds=[0,1,2,3,4]`; smoke: `[0,1]`).",
             f"- Matches (`torchrl_p2r/matches.py`): every agent of one run against every agent of the other, "
             f"{scale.games_per_pairing} scored games per pairing (slots alternate), after "
             f"{scale.warmup_games_per_pairing} unscored warm-up games per pairing from which a table-route method "

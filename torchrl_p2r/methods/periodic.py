@@ -65,6 +65,7 @@ class PeriodicMethod(RepresentationMethod):
             raise ConfigError(f"trajectories={options.trajectories!r} must be >= 2: the losses compare trajectories "
                               "of one policy with each other")
         self.feature_dim = task.observation_dim + task.num_actions
+        self.frames_per_batch = cfg.num_envs * cfg.steps_per_batch
         self.buffer = RepresentationBuffer(context.num_policies, options.buffer_capacity, self.segment_len,
                                            task.num_actions, context.generator, task.observation_scale,
                                            with_partner=self.with_partner)
@@ -89,8 +90,17 @@ class PeriodicMethod(RepresentationMethod):
         """Hook for a gradient-norm clip before each step (none by default)."""
 
     # ----- the route ----------------------------------------------------------------------------------
+    def will_be_read(self, batch: TensorDictBase, frames: int) -> bool:
+        """Whether any of this batch's segments is still held when the next update samples: with ``later``
+        batches (this one's successors up to the due one) adding ``later x items`` >= capacity, none is."""
+        if frames >= self.schedule.next_update:
+            return True
+        later = -(-(self.schedule.next_update - frames) // self.frames_per_batch)
+        return later * self.buffer.items_in(batch) < self.buffer.capacity
+
     def update(self, batch: TensorDictBase, iteration: int, frames: int):
-        self.buffer.extend(batch)
+        if self.will_be_read(batch, frames):  # cutting a batch that would be overwritten unread is wasted work
+            self.buffer.extend(batch)
         if not self.schedule.due(frames):
             return {}, None
         stats = {}
