@@ -288,3 +288,20 @@ def test_a_suite_killed_mid_cell_resumes_to_the_uninterrupted_result(smoke, tmp_
             assert (ours / relative).read_text() == path.read_text(), relative
     for name in ("summary.json", "final_embeddings.json", "initial_embeddings.json"):
         assert (ours / name).read_text() == (uninterrupted / name).read_text(), name
+
+
+def test_another_scale_adopts_the_cells_and_matches_of_the_same_configs(smoke, tmp_path, monkeypatch, capsys):
+    """A cell is its config: a scale that repeats another's cells (full repeats quick's) takes them in, runs nothing,
+    and reports the same numbers."""
+    store, _ = smoke
+    root = tmp_path / "results"
+    shutil.copytree(store.root, root / "suite-smoke", symlinks=True)
+    twin = dataclasses.replace(SCALES["smoke"], name="smoke-twin")
+    monkeypatch.setitem(SCALES, "smoke-twin", twin)
+    outcome = run_suite("smoke-twin", jobs=1, backend="local", results=root)
+    assert outcome.cells_run == [] and outcome.matches_run == [] and not outcome.failed
+    assert "adopted 8 finished cell(s)/match(es)" in capsys.readouterr().out
+    twin_store = Store.for_scale("smoke-twin", root)
+    assert sorted(p.name for p in twin_store.cells.iterdir()) == sorted(p.name for p in store.cells.iterdir())
+    assert (twin_store.root / "table1.csv").read_text() == (store.root / "table1.csv").read_text()
+    assert (twin_store.root / "fig6.csv").read_text() == (store.root / "fig6.csv").read_text()

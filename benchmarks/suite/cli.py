@@ -133,8 +133,13 @@ def run_suite(scale_name: str, only=(), jobs: int = 1, backend: str = "local", r
                 seen[m.id] = m
         return list(seen.values())
 
-    done_ids = {c.id for c in usable if store.cell_done(c)}
     all_matches = planned_matches({(c.env, c.variant): c for c in usable})
+    if not dry_run:
+        adopted = store.adopt(usable, all_matches)
+        if adopted:
+            print(f"adopted {len(adopted)} finished cell(s)/match(es) of the same configs from "
+                  f"{', '.join(s.root.name for s in store.siblings())}", flush=True)
+    done_ids = {c.id for c in usable if store.cell_done(c)}
     print_plan(scale, cells, done_ids, all_matches, {m.id for m in all_matches if store.match_done(m)}, jobs,
                unavailable)
     if dry_run:

@@ -82,6 +82,33 @@ class Store:
         else:
             os.replace(staging, target)
 
+    def siblings(self) -> list["Store"]:
+        """The other scales' stores beside this one (``suite-*``)."""
+        return [Store(p) for p in sorted(self.root.parent.glob("suite-*")) if p.is_dir() and p != self.root]
+
+    def adopt(self, cells, matches=()) -> list[str]:
+        """Take in what another scale already finished with the same config: a cell is its config, whichever scale
+        ran it (``full`` repeats ``quick``'s cells at the same frames). The compact result is copied; a local run
+        directory (snapshots, for matches) is linked file by file. Returns the ids adopted."""
+        adopted = []
+        for sibling in self.siblings():
+            for cell in cells:
+                if self.cell_done(cell) or not sibling.cell_done(cell):
+                    continue
+                staging = self.cells / f"{cell.id}.adopt.{os.getpid()}.tmp"
+                shutil.rmtree(staging, ignore_errors=True)
+                shutil.copytree(sibling.cell_dir(cell.id), staging)
+                self.publish_cell(cell.id, staging)
+                run = sibling.run_dir(cell.id)
+                if (run / "snapshots").is_dir() and not self.run_dir(cell.id).exists():
+                    shutil.copytree(run, self.run_dir(cell.id), copy_function=_link_or_copy)
+                adopted.append(cell.id)
+            for match in matches:
+                if not self.match_done(match) and sibling.match_done(match):
+                    write_json(self.match_path(match.id), sibling.match_record(match.id))
+                    adopted.append(match.id)
+        return adopted
+
     # ----- matches ----------------------------------------------------------------------------------
     def match_path(self, match_id: str) -> Path:
         return self.matches / f"{match_id}.json"
@@ -102,3 +129,10 @@ class Store:
 
     def failure(self, job_id: str) -> dict | None:
         return read_json(self.failures / f"{job_id}.json")
+
+
+def _link_or_copy(src, dst):
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
