@@ -61,7 +61,7 @@ def test_smoke_end_to_end_locally(smoke):
         assert f"`python benchmarks/suite.py --scale smoke --only {product}`" in report
         assert f"]({product}.png)" in report
     assert report.count("P2R >= every baseline on cramped_room") == 1
-    assert "P2R wins > 50% against every other method on pommerman" in report
+    assert "P2R wins > 50% of its decisive games against every other method on pommerman" in report
     for cell_id in outcome.cells_run:  # each cell's compact result, its wall time in the report
         compact = store.cell_dir(cell_id)
         record = json.loads((compact / "cell.json").read_text())
@@ -305,3 +305,33 @@ def test_another_scale_adopts_the_cells_and_matches_of_the_same_configs(smoke, t
     assert sorted(p.name for p in twin_store.cells.iterdir()) == sorted(p.name for p in store.cells.iterdir())
     assert (twin_store.root / "table1.csv").read_text() == (store.root / "table1.csv").read_text()
     assert (twin_store.root / "fig6.csv").read_text() == (store.root / "fig6.csv").read_text()
+
+
+def test_collapsed_embeddings_and_drawn_games_are_reported_not_crashed_on(tmp_path):
+    """A mode whose test embeddings all sit at one point has no CRPB: Table 1 says so, the claim ranks it last; and
+    the Pommerman claim reads the decisive games (a draw is neither side's win)."""
+    scale = dataclasses.replace(SCALES["quick"], envs=("cramped_room",), variants=("p2r", "p2r-dis", "p2r-con", "none"))
+    store = Store(tmp_path / "suite-test")
+    store.ensure()
+    cells = {(e, v): make_cell(scale, e, v) for e in scale.envs for v in scale.variants}
+    fake_cell(store, cells[("cramped_room", "p2r")], {a: 1.0 for a in range(10)}, clustered(0.005))
+    fake_cell(store, cells[("cramped_room", "p2r-dis")], {a: 1.0 for a in range(10)}, clustered(0.02))
+    con = store.cell_dir(cells[("cramped_room", "p2r-con")].id)
+    fake_cell(store, cells[("cramped_room", "p2r-con")], {a: 1.0 for a in range(10)})
+    torch.save({"embedding": torch.zeros(10, 10, 8, dtype=torch.float64), "policy_id": torch.arange(10)[:, None].expand(10, 10),
+                "policies_in_ratio": list(range(5)), "space": "poincare", "cluster_ratio": None,
+                "cluster_ratio_undefined": "inter distance 0"}, con / "final_embeddings.pt")
+    fake_cell(store, cells[("cramped_room", "none")], {a: 1.0 for a in range(10)})
+    products = {p.name: p for p in make_all(Results(store, scale, cells))}
+    row = next(r for r in read_rows(store.root / "table1.csv") if r["mode"] == "CON")
+    assert row["ours"] == "" and any("undefined (embeddings collapsed)" in " ".join(line) for line in products["table1"].table)
+    claim = next(c for c in products["claims"].claims if c.startswith("CRPB ENS < DIS < CON on cramped_room"))
+    assert "CON collapsed" in claim and claim.endswith("-> holds")
+
+    from benchmarks.suite.products import decisive_text, oriented
+
+    drawn = oriented({"left_wins": 12, "right_wins": 4, "games": 200, "warmup_games": 0, "warmup_games_per_pairing": 0,
+                      "pairings": 100}, True)
+    assert drawn["win_rate"] == 0.06 and drawn["decisive"] == 16 and drawn["decisive_win_rate"] == 0.75
+    assert (drawn["decisive_ci_low"], drawn["decisive_ci_high"]) == pytest.approx(wilson_interval(12, 16))
+    assert decisive_text(drawn).startswith("0.75 [") and "of 16 decisive games (200 played)" in decisive_text(drawn)

@@ -101,14 +101,17 @@ SCALES = {
              "(4 cells; every product is drawn, Table 1 with its ENS column only), population 4 (2 seed groups), 2 "
              "iterations per cell of 8 envs x 400 steps (Overcooked) or 8 x 50 (Pommerman), 2 scored games per "
              "pairing (32 per matrix cell); no number here means anything"),
-    # quick and full: 300 Overcooked iterations (1.8M frames), 30 Pommerman iterations (600k frames) per cell,
-    # sized from SECONDS_PER_ITERATION to fit 90 minutes here with --jobs 2 (cells ~78 min, matches ~6 min;
-    # python benchmarks/suite.py --scale quick --dry-run prints the estimate)
+    # quick and full: 300 Overcooked iterations (1.8M frames) and 150 Pommerman iterations (3M frames, the recipe's
+    # Pommerman default) per cell. Measured in the first quick run (2026-12-15): at 30 Pommerman iterations (600k
+    # frames) every method's agents won 0.10-0.17 of 200 games against SimpleAgent and ~84% of the learned-against-
+    # learned games were draws: too short for learning to show. Cramped Room learns within 1.8M frames (plain PPO
+    # 0 -> 133); Forced Coordination barely (0 -> 6; a 6M-frame PPO run: see REPORT.md's notes).
+    # (python benchmarks/suite.py --scale quick --dry-run prints the estimated cost)
     "quick": Scale("quick", ("cramped_room", "forced_coordination", "pommerman"), tuple(VARIANTS),
-                   {"overcooked": 300, "pommerman": 30},
+                   {"overcooked": 300, "pommerman": 150},
                    note="every method and ablation on three envs, a short training (300 Overcooked iterations = "
-                        "1.8M frames, 30 Pommerman iterations = 600k frames per cell; the paper: 650 and 1000)"),
-    "full": Scale("full", tuple(ENVS), tuple(VARIANTS), {"overcooked": 300, "pommerman": 30},
+                        "1.8M frames, 150 Pommerman iterations = 3M frames per cell; the paper: 650 and 1000)"),
+    "full": Scale("full", tuple(ENVS), tuple(VARIANTS), {"overcooked": 300, "pommerman": 150},
                   note="the whole grid at quick's frames per cell"),
     "paper": Scale("paper", tuple(ENVS), tuple(VARIANTS), {"overcooked": 650, "pommerman": 1000},
                    note="the paper's iterations: 650 (Overcooked), 1000 (Pommerman)"),

@@ -168,11 +168,19 @@ def crpb_over_choices(record: dict, c: float, limit: int = MAX_CHOICES, seed: in
         keep = torch.randperm(len(choices), generator=torch.Generator().manual_seed(seed))[:limit]
         choices = [choices[i] for i in sorted(keep.tolist())]
     labels = torch.arange(n)[:, None].expand(n, k).reshape(-1)
-    return np.array([crpb(z[list(choice)].reshape(-1, d), labels, c=c) for choice in choices])
+
+    def one(choice) -> float:
+        try:
+            return crpb(z[list(choice)].reshape(-1, d), labels, c=c)
+        except ValueError:  # every embedding of these agents at one point: no ratio exists (NaN, counted apart)
+            return math.nan
+
+    return np.array([one(choice) for choice in choices])
 
 
 def difference_range(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
     """Mean and 2.5-97.5% range of ``a - b`` over every pair of draws (independent runs)."""
+    a, b = a[np.isfinite(a)], b[np.isfinite(b)]  # choices with a defined ratio
     diff = (a[:, None] - b[None, :]).ravel()
     low, high = np.percentile(diff, [2.5, 97.5])
     return float(diff.mean()), float(low), float(high)
@@ -308,19 +316,22 @@ def table1(results: Results) -> Product:
             if value is None:  # not run, or run with every test embedding at one point (no ratio exists)
                 line.append("undefined (embeddings collapsed)" if record and record.get("cluster_ratio_undefined")
                             else "—")
-                rows.append([env, P2R_MODES[variant], "", "", "", PAPER_TABLE1[env][variant], 0, 0])
+                rows.append([env, P2R_MODES[variant], "", "", "", PAPER_TABLE1[env][variant], 0, 0, 0])
                 continue
             boot = crpb_over_choices(record, cell.config["p2r"]["curvature"])
             draws[(env, variant)] = boot
-            low, high = np.percentile(boot, [2.5, 97.5])
+            defined = boot[np.isfinite(boot)]
+            low, high = np.percentile(defined, [2.5, 97.5])
             episodes = record["embedding"].shape[1]
-            rows.append([env, P2R_MODES[variant], value, low, high, PAPER_TABLE1[env][variant], episodes, len(boot)])
+            rows.append([env, P2R_MODES[variant], value, low, high, PAPER_TABLE1[env][variant], episodes, len(boot),
+                         len(boot) - len(defined)])
             ours[(env, variant)] = value
-            line.append(f"{value:.2f} [{low:.2f}, {high:.2f}]")
+            undefined = f"; {len(boot) - len(defined)} of {len(boot)} choices undefined" if len(defined) < len(boot) else ""
+            line.append(f"{value:.2f} [{low:.2f}, {high:.2f}{undefined}]")
         out.table.append(line + [f"{PAPER_TABLE1[env][m]:.2f}" for m in modes])
     write_csv(results.store.root / "table1.csv",
               ["env", "mode", "ours", "range_low", "range_high", "paper", "test_episodes_per_policy",
-               "agent_choices"], rows)
+               "agent_choices", "agent_choices_undefined"], rows)
     out.files.append("table1.csv")
     if draws:
         plt, fig, axes = figure(1, width=max(6.0, 1.6 * len(results.scale.envs)))
@@ -339,21 +350,34 @@ def table1(results: Results) -> Product:
         out.files.append("table1.png")
     out.notes.append("ours: the loop's CRPB (final_embeddings: the test episodes of 5 random agents, 10 each at "
                      "population 10, geodesic distances, eq. 15); range: 2.5-97.5% of the CRPB over every choice of "
-                     "the 5 agents (the protocol's own random draw)")
+                     "the 5 agents (the protocol's own random draw); a choice whose embeddings all sit at one point "
+                     "has no ratio (undefined, counted); \"undefined (embeddings collapsed)\": every test embedding "
+                     "of the run at one point")
     for env in results.scale.envs:
-        have = [v for v in modes if (env, v) in draws]
+        # a run whose test embeddings all sit at one point tells no agent apart: ranked last (as a ratio of 1)
+        collapsed = {v for v in modes if (record := results.embeddings(results.cell(env, v), "trained")
+                                          if results.cell(env, v) else None) and record.get("cluster_ratio_undefined")}
+        have = [v for v in modes if (env, v) in draws or v in collapsed]
         if len(have) < 3:
             out.claims.append(f"CRPB ENS < DIS < CON on {env}: not measured ({3 - len(have)} of the three missing)")
             continue
-        ens, dis, con = draws[(env, "p2r")], draws[(env, "p2r-dis")], draws[(env, "p2r-con")]
         parts, verdicts = [], []
-        for label, (a, b) in (("DIS - ENS", (dis, ens)), ("CON - DIS", (con, dis))):
-            mean, low, high = difference_range(a, b)
+        for label, (a, b) in (("DIS - ENS", ("p2r-dis", "p2r")), ("CON - DIS", ("p2r-con", "p2r-dis"))):
+            if a in collapsed or b in collapsed:
+                if a in collapsed and b in collapsed:
+                    verdicts.append(NOISE)
+                    parts.append(f"{label}: both collapsed")
+                else:
+                    verdicts.append(HOLDS if a in collapsed else FAILS)
+                    parts.append(f"{label}: {P2R_MODES[a if a in collapsed else b]} collapsed")
+                continue
+            mean, low, high = difference_range(draws[(env, a)], draws[(env, b)])
             verdicts.append(verdict(low, high))
             parts.append(f"{label} {mean:+.3f} [{low:+.3f}, {high:+.3f}]")
-        value = {v: results.embeddings(results.cell(env, v), "trained")["cluster_ratio"] for v in modes}
-        out.claims.append(f"CRPB ENS < DIS < CON on {env}: ENS {value['p2r']:.3f}, DIS {value['p2r-dis']:.3f}, "
-                          f"CON {value['p2r-con']:.3f}; {'; '.join(parts)} -> {combined(verdicts)}")
+        value = {v: "collapsed" if v in collapsed else f"{results.embeddings(results.cell(env, v), 'trained')['cluster_ratio']:.3f}"
+                 for v in modes}
+        out.claims.append(f"CRPB ENS < DIS < CON on {env}: ENS {value['p2r']}, DIS {value['p2r-dis']}, "
+                          f"CON {value['p2r-con']}; {'; '.join(parts)} -> {combined(verdicts)}")
     return out
 
 
@@ -365,13 +389,25 @@ def oriented(result: dict, left_is_row: bool) -> dict:
     from torchrl_p2r.experiment import wilson_interval
 
     low, high = wilson_interval(wins, games)
+    decisive = wins + losses  # games somebody won: a draw (both dead, or the 800-step timeout) is neither's
+    d_low, d_high = wilson_interval(wins, decisive) if decisive else (math.nan, math.nan)
     return {"games": games, "wins": wins, "losses": losses, "draws": games - wins - losses, "win_rate": wins / games,
-            "ci_low": low, "ci_high": high, "warmup_games": result["warmup_games"],
+            "ci_low": low, "ci_high": high, "decisive": decisive,
+            "decisive_win_rate": wins / decisive if decisive else math.nan, "decisive_ci_low": d_low,
+            "decisive_ci_high": d_high, "warmup_games": result["warmup_games"],
             "warmup_games_per_pairing": result["warmup_games_per_pairing"], "pairings": result["pairings"]}
 
 
 def win_text(entry: dict) -> str:
-    return f"{entry['win_rate']:.2f} [{entry['ci_low']:.2f}, {entry['ci_high']:.2f}] ({entry['games']} games)"
+    return (f"{entry['win_rate']:.2f} [{entry['ci_low']:.2f}, {entry['ci_high']:.2f}] ({entry['games']} games: "
+            f"{entry['wins']} won, {entry['losses']} lost)")
+
+
+def decisive_text(entry: dict) -> str:
+    if not entry["decisive"]:
+        return f"no decisive game of {entry['games']}"
+    return (f"{entry['decisive_win_rate']:.2f} [{entry['decisive_ci_low']:.2f}, {entry['decisive_ci_high']:.2f}] of "
+            f"{entry['decisive']} decisive games ({entry['games']} played)")
 
 
 def matrix(results: Results, name: str, variants, title: str) -> tuple[Product, dict]:
@@ -391,6 +427,7 @@ def matrix(results: Results, name: str, variants, title: str) -> tuple[Product, 
                 entries[(env, a, b)] = oriented(result, m.left.variant == a)
                 entries[(env, b, a)] = oriented(result, m.left.variant == b)
     rows = [[env, r, c, e["games"], e["wins"], e["losses"], e["draws"], e["win_rate"], e["ci_low"], e["ci_high"],
+             e["decisive_win_rate"], e["decisive_ci_low"], e["decisive_ci_high"],
              e["warmup_games"], e["warmup_games_per_pairing"]] for (env, r, c), e in entries.items()]
     missing = results.missing([(e, v) for e in envs for v in variants])
     if missing:
@@ -399,7 +436,8 @@ def matrix(results: Results, name: str, variants, title: str) -> tuple[Product, 
         out.notes.append("no finished match yet")
         return out, entries
     write_csv(results.store.root / f"{name}.csv", ["env", "row", "column", "games", "row_wins", "column_wins", "draws",
-                                                   "row_win_rate", "ci_low", "ci_high", "warmup_games",
+                                                   "row_win_rate", "ci_low", "ci_high", "row_decisive_win_rate",
+                                                   "decisive_ci_low", "decisive_ci_high", "warmup_games",
                                                    "warmup_games_per_pairing"], rows)
     plt, fig, axes = figure(len(envs), width=1.3 * len(variants) + 2, height=1.1 * len(variants) + 1.5)
     for ax, env in zip(axes[0], envs):
@@ -426,7 +464,8 @@ def matrix(results: Results, name: str, variants, title: str) -> tuple[Product, 
             out.table.append([VARIANT_LABELS[r], *[win_text(entries[(env, r, c)]) if (env, r, c) in entries else "—"
                                                    for c in variants]])
     some = next(iter(entries.values()))
-    out.notes.append(f"row's win rate against column after training (draws count for neither), 95% Wilson interval; "
+    out.notes.append(f"row's win rate against column after training over all games (draws count for neither; "
+                     f"the claims read the share of decisive games won), 95% Wilson interval; "
                      f"each match: every agent of one run against every agent of the other, {some['pairings']} "
                      f"pairings, {some['warmup_games_per_pairing']} unscored warm-up games per pairing "
                      f"({some['warmup_games']} in all) before the scored games")
@@ -439,12 +478,15 @@ def fig6_claim(results: Results, entries: dict) -> list[str]:
         others = [v for v in METHODS if v != "p2r"]
         have = [(v, entries[(env, "p2r", v)]) for v in others if (env, "p2r", v) in entries]
         if not have:
-            lines.append(f"P2R wins > 50% against every other method on {env}: not measured")
+            lines.append(f"P2R wins > 50% of its decisive games against every other method on {env}: not measured")
             continue
-        verdicts = [verdict(e["ci_low"], e["ci_high"], 0.5) for _, e in have]
-        parts = [f"vs {VARIANT_LABELS[v]} {win_text(e)} ({vd})" for (v, e), vd in zip(have, verdicts)]
+        # on the decisive games: with draws in the count neither side can pass 50% once most games are drawn
+        verdicts = [NOISE if not e["decisive"] else verdict(e["decisive_ci_low"], e["decisive_ci_high"], 0.5)
+                    for _, e in have]
+        parts = [f"vs {VARIANT_LABELS[v]} {decisive_text(e)}, {e['draws']} draws ({vd})"
+                 for (v, e), vd in zip(have, verdicts)]
         missing = [VARIANT_LABELS[v] for v in others if (env, "p2r", v) not in entries]
-        lines.append(f"P2R wins > 50% against every other method on {env}: {'; '.join(parts)}"
+        lines.append(f"P2R wins > 50% of its decisive games against every other method on {env}: {'; '.join(parts)}"
                      f"{'; not measured: ' + ', '.join(missing) if missing else ''} -> {combined(verdicts)}")
     return lines
 
