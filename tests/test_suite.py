@@ -335,3 +335,13 @@ def test_collapsed_embeddings_and_drawn_games_are_reported_not_crashed_on(tmp_pa
     assert drawn["win_rate"] == 0.06 and drawn["decisive"] == 16 and drawn["decisive_win_rate"] == 0.75
     assert (drawn["decisive_ci_low"], drawn["decisive_ci_high"]) == pytest.approx(wilson_interval(12, 16))
     assert decisive_text(drawn).startswith("0.75 [") and "of 16 decisive games (200 played)" in decisive_text(drawn)
+
+
+def test_a_second_invocation_on_a_held_store_fails_naming_the_holder(tmp_path, capsys):
+    """Two suites on one store would train the same cells into the same run directories at once."""
+    store = Store.for_scale("smoke", tmp_path)
+    with store.locked():
+        assert main(["--scale", "smoke", "--results", str(tmp_path)]) == 2
+        err = capsys.readouterr().err
+        assert f"another suite invocation holds {store.root} (pid {os.getpid()})" in err
+        assert main(["--scale", "smoke", "--dry-run", "--results", str(tmp_path)]) == 0  # a dry run only reads

@@ -107,6 +107,14 @@ def print_plan(scale, cells, done, matches, matches_done, jobs, unavailable, out
 def run_suite(scale_name: str, only=(), jobs: int = 1, backend: str = "local", ray_address: str | None = None,
               results: Path | None = None, dry_run: bool = False, report_only: bool = False,
               invocation: str | None = None) -> Outcome:
+    """One invocation of the suite on a scale's store (held for the invocation; a dry run only reads)."""
+    store = Store.for_scale(SCALES[scale_name].name, results)
+    with contextlib.nullcontext() if dry_run else store.locked():
+        return _run_suite(scale_name, only, jobs, backend, ray_address, results, dry_run, report_only, invocation)
+
+
+def _run_suite(scale_name: str, only, jobs: int, backend: str, ray_address: str | None, results: Path | None,
+               dry_run: bool, report_only: bool, invocation: str | None) -> Outcome:
     from benchmarks.suite.products import Results, make_all
     from benchmarks.suite.report import write_report
 

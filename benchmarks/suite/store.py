@@ -16,13 +16,14 @@ several MB each); a match whose run directory is gone re-trains its cells first 
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
-GITIGNORE = "runs/\n*.tmp\n"
+GITIGNORE = "runs/\n*.tmp\n.lock\n"
 
 
 def write_json(path: Path, data) -> None:
@@ -81,6 +82,31 @@ class Store:
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.replace(staging, target)
+
+    @contextlib.contextmanager
+    def locked(self):
+        """Hold the store for one invocation: two suites training the same cells into the same run directories
+        would interleave their checkpoints and logs. A second invocation fails at once, naming the holder."""
+        import fcntl
+
+        self.root.mkdir(parents=True, exist_ok=True)
+        path = self.root / ".lock"
+        with open(path, "a+") as handle:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                handle.seek(0)
+                holder = handle.read().strip() or "unknown"
+                raise ValueError(f"another suite invocation holds {self.root} (pid {holder}); wait for it to end or "
+                                 "stop it, then run this command again") from None
+            handle.seek(0)
+            handle.truncate()
+            handle.write(str(os.getpid()))
+            handle.flush()
+            try:
+                yield self
+            finally:
+                fcntl.flock(handle, fcntl.LOCK_UN)
 
     def siblings(self) -> list["Store"]:
         """The other scales' stores beside this one (``suite-*``)."""
