@@ -2,8 +2,11 @@
 # Pommerman OneVsOne 8x8 (competitive), 800 steps; learned against learned, or against SimpleAgent in slot 1.
 # Batch shape and PPO options for population training on a 2-core CPU:
 #   python recipes/mappo_p2r.py env=pommerman population=10
-# Measured (population 10, P2R, CPU time per 20,000-frame iteration at load ~1.5): collection 0.43 s, PPO 1.06 s,
-# P2R's buffer and updates 0.46 s: 10.2k frames per CPU-second (12.8k with method=none). The same options against
+# Measured (population 10, 2026-12-15, nothing else running): the whole loop at 9.5k frames/s with P2R, 10.6k with
+# method=none (benchmarks/training_speed.py --only pommerman --pommerman-iterations 16); per iteration collection
+# 0.43 s, PPO ~1.1 s, P2R's update (1.4 s every 51,200 frames) beside PPO (benchmarks/pipeline_profile.py). Learned
+# against learned for 3M frames (the suite's cells): ~95% of the games are draws, 10-17% wins against SimpleAgent.
+# The same options against
 # SimpleAgent (population=2 opponent=simple_agent method=none): train win rate 0.20 at 0.4M frames, 0.46 at 1.4M,
 # 0.67 at 3M; test 0.70 (14/20 games). With 2 epochs: 10.5k frames/s but the win rate stays near 0.2.
 env: pommerman
@@ -14,7 +17,7 @@ pommerman:                 # the training reward's shaping; the logged score and
 num_envs: 400              # a multiple of population x workers; the per-step costs are shared by more envs
 steps_per_batch: 50        # 20,000 frames per iteration (a multiple of the methods' segment_len)
 frames: 3_000_000
-checkpoint_every: 10       # iterations: a population-10 P2R checkpoint holds a ~116 MB buffer (~0.4 s to write)
+checkpoint_every: 10       # iterations: a population-10 P2R checkpoint is ~64 MB (its buffer of raw segments)
 model:
   obs_scale: 1.0           # the env's FEATURIZED_SCALE already brings every feature to [0, 1]
   critic_input: own        # the observation shows the whole board: the critic reads the actor's input rows
