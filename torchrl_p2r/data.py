@@ -76,7 +76,7 @@ def trajectory_features(segments: TensorDictBase, num_actions: int, obs_scale: t
             continue
         obs, action = segments.get(f"{prefix}observation"), segments.get(f"{prefix}action").long()
         dim = obs.shape[-1]
-        rows = torch.zeros(*obs.shape[:-1], dim + num_actions)  # written in place: no float copy of obs to cat
+        rows = torch.zeros(*obs.shape[:-1], dim + num_actions, device=obs.device)  # in place: no float copy of obs to cat
         rows[..., :dim] = obs
         rows[..., :dim].mul_(obs_scale)
         rows[..., dim:].scatter_(-1, action.unsqueeze(-1), 1.0)

@@ -16,7 +16,6 @@ games in progress restart on resume).
 from __future__ import annotations
 
 import concurrent.futures
-
 import json
 import time
 from collections.abc import Callable
