@@ -114,8 +114,8 @@ class Store:
 
     def adopt(self, cells, matches=()) -> list[str]:
         """Take in what another scale already finished with the same config: a cell is its config, whichever scale
-        ran it (``full`` repeats ``quick``'s cells at the same frames). The compact result is copied; a local run
-        directory (snapshots, for matches) is linked file by file. Returns the ids adopted."""
+        ran it (``full`` repeats ``quick``'s cells at the same frames). The compact result and a local run directory
+        (snapshots, for matches) are copied, so neither store can change the other's files. Returns the ids adopted."""
         adopted = []
         for sibling in self.siblings():
             for cell in cells:
@@ -127,7 +127,7 @@ class Store:
                 self.publish_cell(cell.id, staging)
                 run = sibling.run_dir(cell.id)
                 if (run / "snapshots").is_dir() and not self.run_dir(cell.id).exists():
-                    shutil.copytree(run, self.run_dir(cell.id), copy_function=_link_or_copy)
+                    shutil.copytree(run, self.run_dir(cell.id))
                 adopted.append(cell.id)
             for match in matches:
                 if not self.match_done(match) and sibling.match_done(match):
@@ -155,10 +155,3 @@ class Store:
 
     def failure(self, job_id: str) -> dict | None:
         return read_json(self.failures / f"{job_id}.json")
-
-
-def _link_or_copy(src, dst):
-    try:
-        os.link(src, dst)
-    except OSError:
-        shutil.copy2(src, dst)
