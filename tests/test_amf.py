@@ -16,12 +16,7 @@ NUM_STATES, NUM_ACTIONS, NUM_POLICIES, T = 6, 4, 5, 30
 OBS_DIM = NUM_STATES + NUM_ACTIONS  # the game's observation width (the modelled agent's is zero-padded)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 def random_batch(A, K, T_, obs_dim, num_actions, seed, dtype=torch.float64):

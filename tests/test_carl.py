@@ -17,12 +17,7 @@ NUM_STATES, NUM_ACTIONS, NUM_POLICIES, T = 6, 4, 5, 30
 FEATURES = NUM_STATES + NUM_ACTIONS + NUM_ACTIONS  # the game's observation ⊕ one-hot action, for either agent
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 def params_without_grad(module):

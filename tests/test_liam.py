@@ -23,13 +23,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from toy_env import NUM_ACTIONS, ToyCoopEnv  # noqa: E402
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """The tensors are small; on a shared machine extra threads only wait for each other."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 # --- (a) the loss, by hand ---------------------------------------------------------------------

@@ -9,13 +9,7 @@ from torchrl_p2r.synthetic import random_mdp, sample_trajectories
 NUM_STATES, NUM_ACTIONS, NUM_POLICIES, T, W = 6, 4, 5, 24, 4
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """The tensors are small; on a shared machine extra threads only wait for each other."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 def make_mdp(seed=0):

@@ -8,12 +8,7 @@ from torchrl_p2r.synthetic import TwoAgentGame, play_two_agent, two_agent_game
 S, K, P = 6, 4, 5
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 def game(seed=0) -> TwoAgentGame:
