@@ -76,7 +76,7 @@ from torchrl_p2r.data import RepresentationBuffer, agent_segments, by_policy
 from torchrl_p2r.experiment import CRPB_POLICIES, Experiment, collection_env
 from torchrl_p2r.methods import METHODS, MethodContext, make_method
 from torchrl_p2r.methods.periodic import PeriodicMethod, embedding_stats
-from torchrl_p2r.objectives.liam import _state_along
+from torchrl_p2r.objectives.liam import _state_along, liam_step
 from torchrl_p2r.population import PARTNER_ID, random_derangement
 
 DRAWS = 20  # random choices of the CRPB_POLICIES policies the held-out ratio is averaged over
@@ -253,21 +253,9 @@ class Trainer:
             chunk = next(self.chunks)
             while not loss.valid_steps(chunk).any():
                 chunk = next(self.chunks)
-            out = loss(chunk)
-            total = sum(v for key, v in out.items() if key.startswith("loss_"))
-            m.optimizer.zero_grad()
-            total.backward()
-            if m.options.max_grad_norm is not None:
-                loss.clip_grad_norm_(m.options.max_grad_norm)
-            m.optimizer.step()
+            liam_step(loss, m.optimizer, chunk, m.options.max_grad_norm)
         else:
-            loss, _ = m.loss(self.pool.sample(m.options.trajectories))
-            if not torch.isfinite(loss):
-                raise FloatingPointError(f"step {self.steps + 1}: the representation loss is {loss.item()}")
-            m.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            m.clip_grad()
-            m.optimizer.step()
+            m.step(self.pool.sample(m.options.trajectories), f"step {self.steps + 1}")
         self.steps += 1
 
     @torch.no_grad()

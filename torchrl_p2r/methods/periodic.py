@@ -89,6 +89,17 @@ class PeriodicMethod(RepresentationMethod):
     def clip_grad(self) -> None:
         """Hook for a gradient-norm clip before each step (none by default)."""
 
+    def step(self, trajectories: TensorDictBase, when: str) -> tuple[torch.Tensor, dict]:
+        """One optimiser step of the loss on ``[A, K]`` trajectories; a non-finite loss is refused, naming ``when``."""
+        loss, parts = self.loss(trajectories)
+        if not torch.isfinite(loss):
+            raise NonFiniteError(f"{when}: the representation loss is {loss.item()}")
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.clip_grad()
+        self.optimizer.step()
+        return loss.detach(), parts
+
     # ----- the route ----------------------------------------------------------------------------------
     def will_be_read(self, batch: TensorDictBase, frames: int) -> bool:
         """Whether any of this batch's segments is still held when the next update samples: with ``later``
@@ -105,14 +116,7 @@ class PeriodicMethod(RepresentationMethod):
             return {}, None
         stats = {}
         for _ in range(self.options.steps):
-            trajectories = self.buffer.sample(self.options.trajectories)
-            loss, parts = self.loss(trajectories)
-            if not torch.isfinite(loss):
-                raise NonFiniteError(f"iteration {iteration}: the representation loss is {loss.item()}")
-            self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            self.clip_grad()
-            self.optimizer.step()
+            loss, parts = self.step(self.buffer.sample(self.options.trajectories), f"iteration {iteration}")
             stats["repr/loss"] = loss.item()
             stats.update({f"repr/{k}": float(v) for k, v in parts.items()})
         with torch.no_grad():

@@ -295,6 +295,20 @@ def _state_along(loss: LIAMLoss, td: TensorDictBase) -> TensorDictBase:
     return out
 
 
+def liam_step(loss: LIAMLoss, optimizer: torch.optim.Optimizer, chunk: TensorDictBase,
+              max_grad_norm: float | None = LIAM_MAX_GRAD_NORM) -> TensorDictBase:
+    """One Adam step on ``loss_observation + loss_action`` of a chunk [B, T], both gradient groups clipped to
+    ``max_grad_norm`` (None: no clip); returns the loss module's output."""
+    out = loss(chunk)
+    total = sum(v for key, v in out.items() if key.startswith("loss_"))
+    optimizer.zero_grad()
+    total.backward()
+    if max_grad_norm is not None:
+        loss.clip_grad_norm_(max_grad_norm)
+    optimizer.step()
+    return out
+
+
 def liam_update(
     loss: LIAMLoss,
     optimizer: torch.optim.Optimizer,
@@ -330,13 +344,7 @@ def liam_update(
             chunk = batch[:, start:start + chunk_steps]
             if not loss.valid_steps(chunk).any():
                 continue
-            out = loss(chunk)
-            total = sum(v for key, v in out.items() if key.startswith("loss_"))
-            optimizer.zero_grad()
-            total.backward()
-            if max_grad_norm is not None:
-                loss.clip_grad_norm_(max_grad_norm)
-            optimizer.step()
+            out = liam_step(loss, optimizer, chunk, max_grad_norm)
             for key, v in out.items():
                 totals[key] = totals.get(key, 0.0) + float(v.detach())
             count += 1
