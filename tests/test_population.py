@@ -170,6 +170,7 @@ def test_segments_stop_at_episode_boundaries_and_carry_policy_ids():
     # env 0, slot 0, second segment (steps 3..5): only step 3 belongs to its episode
     assert seg["trajectory_mask"][1].tolist() == [True, False, False]
     assert seg["trajectory_mask"][4:].all()
+    assert (seg["trajectory"][1, 1:] == 0).all()  # the next episode's steps: zero rows (encoders skip their copy)
     torch.testing.assert_close(seg["trajectory"][0, :, :3], batch["agents", "observation"][0, :3, 0])
     assert seg["trajectory"][0, :, 3:].argmax(-1).tolist() == batch["agents", "action"][0, :3, 0].tolist()
     items = by_policy(seg, 2)

@@ -69,8 +69,10 @@ def raw_segments(batch: TensorDictBase, segment_len: int, with_partner: bool = F
 
 def trajectory_features(segments: TensorDictBase, num_actions: int, obs_scale: torch.Tensor | float = 1.0) -> TensorDict:
     """Raw segments → the encoders' input: ``trajectory`` = float32 observation × ``obs_scale`` ⊕ one-hot action
-    (and ``partner_trajectory`` likewise), with the mask and policy ids as they are."""
+    (and ``partner_trajectory`` likewise), zero at the masked steps, with the mask and policy ids as they are.
+    The encoders zero masked steps themselves; rows that are zero there already spare them a copy per sample."""
     out = segments.exclude("observation", "action", "partner_observation", "partner_action")
+    masked = ~segments.get("trajectory_mask").unsqueeze(-1)
     for prefix in ("", "partner_"):
         if f"{prefix}observation" not in segments.keys():
             continue
@@ -80,7 +82,7 @@ def trajectory_features(segments: TensorDictBase, num_actions: int, obs_scale: t
         rows[..., :dim] = obs
         rows[..., :dim].mul_(obs_scale)
         rows[..., dim:].scatter_(-1, action.unsqueeze(-1), 1.0)
-        out.set(f"{prefix}trajectory", rows)
+        out.set(f"{prefix}trajectory", rows.masked_fill_(masked, 0.0))
     return out
 
 
@@ -135,11 +137,13 @@ class RepresentationBuffer:
             raise RuntimeError("representation buffer is empty; extend it with a collector batch first")
         index = torch.randperm(n, generator=self.generator)[:k]
         if self._rows is None:  # once per update's samples: the rows of all n items cost less than those of each sample
-            items = self.buffer[torch.arange(n)]
+            # policy-major, [A, n], built from a view of the held items (a write to the buffer drops the rows): a
+            # sample is then one contiguous gather along dim 1, which the encoders read without another copy
+            items = self.buffer.storage[:n].transpose(0, 1)
             # a checkpoint written before segments were kept raw holds the rows themselves
-            self._rows = items if "trajectory" in items.keys() else trajectory_features(items, self.num_actions,
-                                                                                      self.obs_scale)
-        return self._rows[index].transpose(0, 1)
+            self._rows = (items.contiguous() if "trajectory" in items.keys()
+                          else trajectory_features(items, self.num_actions, self.obs_scale))
+        return self._rows.apply(lambda x: x.index_select(1, index), batch_size=[self.num_policies, len(index)])
 
     def clear(self) -> None:
         self.buffer.empty()

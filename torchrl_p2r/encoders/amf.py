@@ -27,9 +27,10 @@ import math
 from collections.abc import Sequence
 
 import torch
-from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
+
+from torchrl_p2r.encoders.trajectory import TrajectoryEncoder, zero_masked_steps
 
 
 def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, activation_class: type[nn.Module], name: str) -> nn.Sequential:
@@ -95,17 +96,18 @@ class AMFTrajectoryNet(nn.Module):
         self.feature_dim, self.embedding_dim = feature_dim, embedding_dim
         self.step_net = mlp(feature_dim, hidden, embedding_dim, activation_class, "AMFEncoder")
 
-    def forward(self, trajectory: torch.Tensor, trajectory_mask: torch.Tensor) -> torch.Tensor:
+    def forward(self, trajectory: torch.Tensor, trajectory_mask: torch.Tensor, masked_steps_zero: bool = False
+                ) -> torch.Tensor:
         check_trajectory(trajectory, trajectory_mask, self.feature_dim, "AMFEncoder")
         # masked steps are zeroed first so that a NaN there cannot leak through 0 * NaN
-        x = trajectory.masked_fill(~trajectory_mask.unsqueeze(-1), 0)
+        x = zero_masked_steps(trajectory, trajectory_mask, masked_steps_zero)
         w = trajectory_mask.to(x.dtype).unsqueeze(-1)  # [*B, T, 1]
         embedding = (self.step_net(x) * w).sum(-2) / w.sum(-2)
         check_finite_output(embedding, trajectory, trajectory_mask, "AMFEncoder")
         return embedding
 
 
-class AMFEncoder(TensorDictModule):
+class AMFEncoder(TrajectoryEncoder):
     """TensorDict face of :class:`AMFTrajectoryNet`: reads a trajectory and its mask, writes the embedding.
 
     Args:
@@ -126,22 +128,4 @@ class AMFEncoder(TensorDictModule):
         in_keys: Sequence[NestedKey] = ("trajectory", "trajectory_mask"),
         out_keys: Sequence[NestedKey] = ("embedding",),
     ):
-        in_keys, out_keys = list(in_keys), list(out_keys)
-        if len(in_keys) != 2 or len(out_keys) != 1:
-            raise ValueError(
-                f"AMFEncoder needs in_keys=[trajectory_key, mask_key] and out_keys=[embedding_key], "
-                f"got in_keys={in_keys}, out_keys={out_keys}"
-            )
-        super().__init__(AMFTrajectoryNet(feature_dim, hidden, embedding_dim, activation_class), in_keys=in_keys, out_keys=out_keys)
-
-    @property
-    def embedding_dim(self) -> int:
-        return self.module.embedding_dim
-
-    @property
-    def feature_dim(self) -> int:
-        return self.module.feature_dim
-
-    def embed(self, trajectory: torch.Tensor, trajectory_mask: torch.Tensor) -> torch.Tensor:
-        """The embedding [*B, d] of plain tensors (no TensorDict)."""
-        return self.module(trajectory, trajectory_mask)
+        super().__init__(AMFTrajectoryNet(feature_dim, hidden, embedding_dim, activation_class), in_keys, out_keys)

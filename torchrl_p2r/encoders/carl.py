@@ -32,12 +32,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
-from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
 from torch.nn.utils.rnn import pack_padded_sequence
 
 from torchrl_p2r.encoders.amf import check_finite_output, check_trajectory, mlp
+from torchrl_p2r.encoders.trajectory import TrajectoryEncoder
 
 
 class CARLTrajectoryNet(nn.Module):
@@ -53,7 +53,9 @@ class CARLTrajectoryNet(nn.Module):
         self.lstm = nn.LSTM(feature_dim, hidden_size, batch_first=True)
         self.head = mlp(hidden_size, head_hidden, embedding_dim, activation_class, "CARLEncoder head")
 
-    def forward(self, trajectory: torch.Tensor, trajectory_mask: torch.Tensor) -> torch.Tensor:
+    def forward(self, trajectory: torch.Tensor, trajectory_mask: torch.Tensor, masked_steps_zero: bool = False
+                ) -> torch.Tensor:
+        # masked_steps_zero changes nothing here: the LSTM reads the valid steps alone
         check_trajectory(trajectory, trajectory_mask, self.feature_dim, "CARLEncoder")
         *batch, T, F_ = trajectory.shape
         x = trajectory.reshape(-1, T, F_)
@@ -70,7 +72,7 @@ class CARLTrajectoryNet(nn.Module):
         return embedding
 
 
-class CARLEncoder(TensorDictModule):
+class CARLEncoder(TrajectoryEncoder):
     """TensorDict face of :class:`CARLTrajectoryNet`: reads a trajectory and its mask, writes the embedding.
 
     Args:
@@ -94,27 +96,9 @@ class CARLEncoder(TensorDictModule):
         in_keys: Sequence[NestedKey] = ("trajectory", "trajectory_mask"),
         out_keys: Sequence[NestedKey] = ("embedding",),
     ):
-        in_keys, out_keys = list(in_keys), list(out_keys)
-        if len(in_keys) != 2 or len(out_keys) != 1:
-            raise ValueError(
-                f"CARLEncoder needs in_keys=[trajectory_key, mask_key] and out_keys=[embedding_key], "
-                f"got in_keys={in_keys}, out_keys={out_keys}"
-            )
         net = CARLTrajectoryNet(feature_dim, hidden_size, embedding_dim, head_hidden, activation_class)
-        super().__init__(net, in_keys=in_keys, out_keys=out_keys)
-
-    @property
-    def embedding_dim(self) -> int:
-        return self.module.embedding_dim
-
-    @property
-    def feature_dim(self) -> int:
-        return self.module.feature_dim
+        super().__init__(net, in_keys, out_keys)
 
     @property
     def hidden_size(self) -> int:
         return self.module.hidden_size
-
-    def embed(self, trajectory: torch.Tensor, trajectory_mask: torch.Tensor) -> torch.Tensor:
-        """The embedding [*B, d] of plain tensors (no TensorDict)."""
-        return self.module(trajectory, trajectory_mask)

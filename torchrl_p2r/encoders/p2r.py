@@ -39,11 +39,11 @@ from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
-from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
 
 from torchrl_p2r import geometry
+from torchrl_p2r.encoders.trajectory import TrajectoryEncoder, zero_masked_steps
 from torchrl_p2r.nn import HyperbolicMLP
 
 
@@ -140,10 +140,11 @@ class P2RTrajectoryNet(nn.Module):
                 f"is fully masked ({int(empty.sum())} such trajectories)"
             )
 
-    def windows(self, trajectory: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def windows(self, trajectory: torch.Tensor, mask: torch.Tensor, masked_steps_zero: bool = False
+                ) -> tuple[torch.Tensor, torch.Tensor]:
         """Zero masked steps, pad T to a multiple of W, cut: ([*B, n, W·F], window_valid [*B, n])."""
         *batch, T, F_ = trajectory.shape
-        trajectory = trajectory.masked_fill(~mask.unsqueeze(-1), 0)
+        trajectory = zero_masked_steps(trajectory, mask, masked_steps_zero)
         pad = -T % self.window
         if pad:
             trajectory = F.pad(trajectory, (0, 0, 0, pad))
@@ -153,9 +154,10 @@ class P2RTrajectoryNet(nn.Module):
         valid = mask.reshape(*batch, n, self.window).any(dim=-1)
         return flat, valid
 
-    def forward(self, trajectory: torch.Tensor, trajectory_mask: torch.Tensor) -> torch.Tensor:
+    def forward(self, trajectory: torch.Tensor, trajectory_mask: torch.Tensor, masked_steps_zero: bool = False
+                ) -> torch.Tensor:
         self._check(trajectory, trajectory_mask)
-        flat, valid = self.windows(trajectory, trajectory_mask)
+        flat, valid = self.windows(trajectory, trajectory_mask, masked_steps_zero)
         # exp_0(s·w) followed by the first Möbius matvec is exp_0(M s w): the MLP takes the tangent vector
         points = self.mlp.forward_tangent(flat, scale=self.input_scale)
         embedding = geometry.gyromidpoint(points, valid, self.c)
@@ -168,7 +170,7 @@ class P2RTrajectoryNet(nn.Module):
         return embedding
 
 
-class P2REncoder(TensorDictModule):
+class P2REncoder(TrajectoryEncoder):
     """TensorDict face of :class:`P2RTrajectoryNet`: reads a trajectory and its mask, writes the embedding.
 
     Args:
@@ -197,12 +199,6 @@ class P2REncoder(TensorDictModule):
         in_keys: Sequence[NestedKey] = ("trajectory", "trajectory_mask"),
         out_keys: Sequence[NestedKey] = ("embedding",),
     ):
-        in_keys, out_keys = list(in_keys), list(out_keys)
-        if len(in_keys) != 2 or len(out_keys) != 1:
-            raise ValueError(
-                f"P2REncoder needs in_keys=[trajectory_key, mask_key] and out_keys=[embedding_key], "
-                f"got in_keys={in_keys}, out_keys={out_keys}"
-            )
         net = P2RTrajectoryNet(
             feature_dim,
             window,
@@ -213,24 +209,12 @@ class P2REncoder(TensorDictModule):
             learn_input_scale=learn_input_scale,
             activation_class=activation_class,
         )
-        super().__init__(net, in_keys=in_keys, out_keys=out_keys)
+        super().__init__(net, in_keys, out_keys)
 
     @property
     def c(self) -> float:
         return self.module.c
 
     @property
-    def embedding_dim(self) -> int:
-        return self.module.embedding_dim
-
-    @property
     def window(self) -> int:
         return self.module.window
-
-    @property
-    def feature_dim(self) -> int:
-        return self.module.feature_dim
-
-    def embed(self, trajectory: torch.Tensor, trajectory_mask: torch.Tensor) -> torch.Tensor:
-        """The embedding [*B, d] of plain tensors (no TensorDict)."""
-        return self.module(trajectory, trajectory_mask)

@@ -32,7 +32,9 @@ class P2RMethod(PeriodicMethod):
         self.optimizer = riemannian_optimizer(list(self.encoder.parameters()), lr=options.lr)
 
     def embed(self, trajectories: TensorDictBase) -> torch.Tensor:
-        return self.encoder(trajectories.select("trajectory", "trajectory_mask").clone(False))["embedding"]
+        """Trajectories as :mod:`torchrl_p2r.data` builds them (zero at masked steps: the encoder skips that copy)."""
+        return self.encoder.embed(trajectories.get("trajectory"), trajectories.get("trajectory_mask"),
+                                  masked_steps_zero=True)
 
     def loss(self, trajectories: TensorDictBase):
         z = self.embed(trajectories)
