@@ -12,7 +12,9 @@ is the mean cost of one update (train minus PPO on the iterations that had one).
 
 Part 2, for the first method: the components of one iteration measured apart (median of ``--repeats``): the
 env stepped with random actions, the collection policy on the env's outputs, a full collector batch (overhead
-= collector - env - policy), GAE, the PPO epochs. Extra arguments are recipe options (key=value).
+= collector - env - policy), GAE, the PPO epochs, and one representation update on that batch alone (made due for
+a table method); the total puts that update beside PPO's epochs when ``overlap_representation`` is on (its time
+beyond PPO's is what it adds), after them otherwise. Extra arguments are recipe options (key=value).
 """
 from __future__ import annotations
 
@@ -30,6 +32,9 @@ from torchrl_p2r.config import compose, for_method
 from torchrl_p2r.experiment import build_experiment
 from torchrl_p2r.methods import METHODS
 from torchrl_p2r.run_logger import read_scalar
+
+
+TOTAL = "iteration total with an update (collector, GAE, PPO, update)"
 
 
 def timed(fn, repeats: int) -> float:
@@ -103,9 +108,19 @@ def components(method: str, repeats: int, overrides: list[str]) -> dict[str, flo
     gae = "GAE (critic once on T+1 states, PPO's rows)"
     rows[gae] = timed(lambda: exp.loss.ppo_data(exp._learner_view(batch), exp.method.next_embedding), repeats)
     ppo = timed(lambda: exp._ppo(batch.clone()), repeats)
-    rows[f"PPO {cfg.ppo.epochs} epochs x {cfg.ppo.minibatches} minibatches"] = ppo - rows[gae]
+    epochs = f"PPO {cfg.ppo.epochs} epochs x {cfg.ppo.minibatches} minibatches"
+    rows[epochs] = ppo - rows[gae]
+    update = 0.0
+    if exp.method.embedding_dim:
+        def update_now():  # a table method updates only every so many frames: its next update's frame count
+            schedule = getattr(exp.method, "schedule", None)
+            exp.method.update(batch.copy(), 1, schedule.next_update if schedule else 0)
+
+        update = timed(update_now, repeats)
+        rows["representation update (alone, one due)"] = update
     collector.shutdown()
-    rows["iteration total (collector + GAE + PPO)"] = rows["collector, total"] + ppo
+    beside = cfg.overlap_representation  # the update runs in a second thread beside PPO's epochs
+    rows[TOTAL] = rows["collector, total"] + rows[gae] + (max(rows[epochs], update) if beside else rows[epochs] + update)
     return rows
 
 
@@ -134,7 +149,7 @@ def main() -> None:
     if not args.no_components:
         parts = components(args.methods[0], args.repeats, overrides)
         print(f"\ncomponents of one iteration, method {args.methods[0]}, median of {args.repeats}")
-        total = parts["iteration total (collector + GAE + PPO)"]
+        total = parts[TOTAL]
         for name, seconds in parts.items():
             share = "" if name.startswith(("collector, total", "iteration")) else f"{100 * seconds / total:6.1f}%"
             print(f"{name:50s} {seconds:8.3f} s {share:>7s}")
