@@ -46,9 +46,13 @@ def raw_segments(batch: TensorDictBase, segment_len: int, with_partner: bool = F
     learner = batch.get(LEARNER)[:, 0] if LEARNER in batch.keys(True) else torch.ones_like(policy_id, dtype=torch.bool)
     n_seg = steps // segment_len
     keep = learner[:, :, None].expand(-1, -1, n_seg).flatten()  # a scripted slot is no policy of ours
+    kept = None if keep.all() else keep.nonzero().squeeze(1)
+
+    def kept_rows(x: torch.Tensor) -> torch.Tensor:  # [segments, ...] -> the kept ones (row copies: faster than x[keep])
+        return x if kept is None else x.index_select(0, kept)
 
     def cut(x: torch.Tensor) -> torch.Tensor:  # [E, 2, T, ...] -> the kept [segments, segment_len, ...]
-        return x.reshape(num_envs * 2 * n_seg, segment_len, *x.shape[3:])[keep]
+        return kept_rows(x.reshape(num_envs * 2 * n_seg, segment_len, *x.shape[3:]))
 
     traj = traj.reshape(num_envs, 2, n_seg, segment_len)
     mask = traj == traj[..., :1]
@@ -56,10 +60,10 @@ def raw_segments(batch: TensorDictBase, segment_len: int, with_partner: bool = F
         {
             "observation": cut(obs),
             "action": cut(action),
-            "trajectory_mask": mask.flatten(0, 2)[keep],
-            "policy_id": policy_id[:, :, None].expand(-1, -1, n_seg).flatten()[keep],
+            "trajectory_mask": kept_rows(mask.flatten(0, 2)),
+            "policy_id": kept_rows(policy_id[:, :, None].expand(-1, -1, n_seg).flatten()),
         },
-        batch_size=[int(keep.sum())],
+        batch_size=[num_envs * 2 * n_seg if kept is None else kept.numel()],
     )
     if with_partner:
         segments.set("partner_observation", cut(obs.flip(1)))
@@ -92,7 +96,8 @@ def by_policy(segments: TensorDict, num_policies: int) -> TensorDict:
     if (counts != counts[0]).any():
         raise ValueError(f"segments per policy must be equal to stack them, got counts {counts.tolist()}")
     order = torch.argsort(segments["policy_id"], stable=True)
-    return segments[order].reshape(num_policies, -1).transpose(0, 1)
+    ordered = segments.apply(lambda x: x.index_select(0, order), batch_size=segments.batch_size)  # faster than [order]
+    return ordered.reshape(num_policies, -1).transpose(0, 1)
 
 
 class RepresentationBuffer:
