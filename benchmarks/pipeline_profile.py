@@ -2,6 +2,7 @@
 
     python benchmarks/pipeline_profile.py                         # the recipe's defaults, every registered method
     python benchmarks/pipeline_profile.py --methods none p2r --iterations 8 num_envs=256
+    python benchmarks/pipeline_profile.py --methods liam none --profile-update 20   # LIAM's update, op by op
 
 Part 1, per method (side by side, one run): the recipe's loop itself for ``--iterations`` iterations at the
 given options; per iteration, collection and training wall time (``time/collect_s``, ``time/train_s`` from the
@@ -68,7 +69,7 @@ def method_rows(methods: list[str], iterations: int, overrides: list[str]) -> li
     return rows
 
 
-def components(method: str, repeats: int, overrides: list[str]) -> dict[str, float]:
+def components(method: str, repeats: int, overrides: list[str], profile_ops: int = 0) -> dict[str, float]:
     cfg = compose([f"method={method}", *for_method(overrides, method, METHODS)])
     cfg.frames = cfg.num_envs * cfg.steps_per_batch * (3 * repeats + 2)
     exp = build_experiment(cfg, Path(tempfile.mkdtemp(prefix="p2r-profile-")))
@@ -118,6 +119,10 @@ def components(method: str, repeats: int, overrides: list[str]) -> dict[str, flo
 
         update = timed(update_now, repeats)
         rows["representation update (alone, one due)"] = update
+        if profile_ops:  # where one update's time goes, op by op (torch.profiler, self time)
+            with torch.profiler.profile() as prof:
+                update_now()
+            print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=profile_ops))
     collector.shutdown()
     beside = cfg.overlap_representation  # the update runs in a second thread beside PPO's epochs
     rows[TOTAL] = rows["collector, total"] + rows[gae] + (max(rows[epochs], update) if beside else rows[epochs] + update)
@@ -131,6 +136,8 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=6, help="timed iterations per method (after a warm-up one)")
     parser.add_argument("--repeats", type=int, default=3, help="repeats of each component in part 2")
     parser.add_argument("--no-components", action="store_true", help="skip part 2")
+    parser.add_argument("--profile-update", type=int, default=0, metavar="N",
+                        help="part 2 also prints torch.profiler's N costliest ops of one representation update")
     args, overrides = parser.parse_known_args()
     cfg = compose([f"method={args.methods[0]}", *for_method(overrides, args.methods[0], METHODS)])
     frames = cfg.num_envs * cfg.steps_per_batch
@@ -147,7 +154,7 @@ def main() -> None:
               f"{r['repr']:.2f} ({r['updates']}) | {r['frames_per_s']:,.0f} | {r['median'] / base:.2f}x |")
     print(f"load at the end {os.getloadavg()[0]:.1f}")
     if not args.no_components:
-        parts = components(args.methods[0], args.repeats, overrides)
+        parts = components(args.methods[0], args.repeats, overrides, args.profile_update)
         print(f"\ncomponents of one iteration, method {args.methods[0]}, median of {args.repeats}")
         total = parts[TOTAL]
         for name, seconds in parts.items():
