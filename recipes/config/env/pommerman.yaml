@@ -2,10 +2,11 @@
 # Pommerman OneVsOne 8x8 (competitive), 800 steps; learned against learned, or against SimpleAgent in slot 1.
 # Batch shape and PPO options for population training on a 2-core CPU:
 #   python recipes/mappo_p2r.py env=pommerman population=10
-# Measured (population 10, 2026-12-15, nothing else running): the whole loop at 9.5k frames/s with P2R, 10.6k with
-# method=none (benchmarks/training_speed.py --only pommerman --pommerman-iterations 16); per iteration collection
-# 0.43 s, PPO ~1.1 s, P2R's update (1.4 s every 51,200 frames) beside PPO (benchmarks/pipeline_profile.py). Learned
-# against learned for 3M frames (the suite's cells): ~95% of the games are draws, 10-17% wins against SimpleAgent.
+# Measured (population 10, 2026-12-15, nothing else running): the whole loop at 12.3k frames/s with P2R (median of 3
+# runs of 32 iterations, benchmarks/training_speed.py --only pommerman --pommerman-iterations 32 --repeats 3); per
+# iteration 1.54 s with method=none, 1.65 s with P2R (its update, 1.1 s every 51,200 frames, beside PPO's epochs;
+# benchmarks/pipeline_profile.py). Learned against learned for 3M frames (the suite's cells): ~95% of the games are
+# draws, 10-17% wins against SimpleAgent.
 # The same options against
 # SimpleAgent (population=2 opponent=simple_agent method=none): train win rate 0.20 at 0.4M frames, 0.46 at 1.4M,
 # 0.67 at 3M; test 0.70 (14/20 games). With 2 epochs: 10.5k frames/s but the win rate stays near 0.2.
