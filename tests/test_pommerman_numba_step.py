@@ -39,17 +39,9 @@ def _assert_same_state(got, want, k):
             raise AssertionError(f"step {k}: state[{key!r}] differs in games {rows[:10]}")
 
 
-@pytest.fixture
-def one_torch_thread():
-    """The torch step at these batch sizes gains nothing from threads, which only fight numba's for the cores."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 @pytest.mark.parametrize("dispatch", ["calling thread", "parallel tasks"])
-def test_random_play_is_bit_identical_to_the_torch_step(one_torch_thread, dispatch, monkeypatch):
+def test_random_play_is_bit_identical_to_the_torch_step(one_thread, dispatch, monkeypatch):
+    # one torch thread (tests/conftest.py): at these batch sizes more only fight numba's threads for the cores
     if dispatch == "parallel tasks":  # small batches run on the calling thread unless told otherwise
         monkeypatch.setattr(numba_step, "PARALLEL_FROM", 0)
     E, steps, max_steps = 256, 1000, 60  # a short limit so that games also end by timeout
