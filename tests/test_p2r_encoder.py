@@ -66,6 +66,19 @@ def test_padding_never_changes_the_result():
     torch.testing.assert_close(enc.embed(garbage, holes), enc.embed(x, holes))
 
 
+def test_masked_steps_zero_skips_the_copy_and_gives_the_same_embedding():
+    """The buffer's rows are zero at masked steps already; the encoder told so gives the same numbers, bit for bit,
+    and it really skips the zeroing (non-zero masked content then reaches the output: the flag is a promise)."""
+    enc = make_encoder()
+    x = trajectories(6, 10)
+    holes = full_mask(x)
+    holes[:, [2, 5]] = False
+    zeroed = x.masked_fill(~holes.unsqueeze(-1), 0)
+    assert torch.equal(enc.embed(zeroed, holes, masked_steps_zero=True), enc.embed(zeroed, holes))
+    assert torch.equal(enc.embed(x, holes), enc.embed(zeroed, holes))
+    assert not torch.allclose(enc.embed(x, holes, masked_steps_zero=True), enc.embed(x, holes))
+
+
 def test_shuffled_windows_with_padded_windows():
     enc = make_encoder()
     x = trajectories(5, 4 * W)

@@ -187,6 +187,9 @@ def test_representation_buffer_keeps_newest_and_clears():
     assert len(buf) == 10
     sample = buf.sample(4)
     assert sample.batch_size == torch.Size([2, 4]) and (sample["policy_id"] == torch.arange(2)[:, None]).all()
+    assert sample["trajectory"].is_contiguous()  # policy-major rows: the encoder reads the sample without a copy
+    held = buf.sample(len(buf))  # every held item: zero rows where the mask is False (P2R skips re-zeroing them)
+    assert not held["trajectory_mask"].all() and (held["trajectory"][~held["trajectory_mask"]] == 0).all()
     buf.clear()
     assert len(buf) == 0
 
