@@ -176,13 +176,21 @@ class Experiment:
         """The task's env with the method's transforms (an online method's InitTracker and state primer)."""
         return collection_env(self.task.make_env, self.method.env_transforms(), num_envs, seed)
 
-    def collection_policy(self, conditioning=None):
+    def collection_policy(self, conditioning=None, stream=None):
         before, after = self.method.collection_modules()
-        return self.population.collection_policy(conditioning, before, after)
+        return self.population.collection_policy(conditioning, before, after, [stream] if stream is not None else [])
 
-    def _make_collector(self, total_frames: int):
+    def step_stream(self):
+        """The method's step stream when its update runs beside the loop (``overlap_representation``) and the
+        policy runs in this process (no collector workers); else None."""
         cfg = self.cfg
-        policy = self.collection_policy()
+        if not option(cfg, "overlap_representation", False) or cfg.collector.workers > 1:
+            return None
+        return self.method.step_stream()
+
+    def _make_collector(self, total_frames: int, stream=None):
+        cfg = self.cfg
+        policy = self.collection_policy(stream=stream)
         seed = cfg.seed + 1000 * self.iteration  # with workers a resume starts fresh games, still reproducible
         kwargs = dict(
             frames_per_batch=self.frames_per_batch,
@@ -406,7 +414,8 @@ class Experiment:
             return self.finish()
         if self.resumed_collector is None:
             self.population.conditioning.repair(random_derangement(cfg.population, self.generator))
-        collector = self._make_collector(remaining)
+        stream = self.step_stream()  # the method's update of a batch begins while the batch is collected
+        collector = self._make_collector(remaining, stream)
         self.resumed_collector = None
         bar = tqdm(total=self.iterations, initial=self.iteration, desc="iterations", unit="it", dynamic_ncols=True)
         # a second thread for the representation update (torch ops release the GIL, numba kernels are nogil): a
@@ -419,6 +428,8 @@ class Experiment:
         session_start, elapsed_before = t0, self.elapsed_s
         try:
             while True:
+                if stream is not None:
+                    stream.expect(cfg.steps_per_batch)
                 try:
                     batch = next(collector)
                 except StopIteration:
@@ -468,6 +479,8 @@ class Experiment:
             bar.close()
             if overlap is not None:
                 overlap.shutdown(wait=True, cancel_futures=True)
+            if stream is not None:
+                stream.close()
             collector.shutdown()
         return self.finish()
 

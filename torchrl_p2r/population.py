@@ -498,14 +498,15 @@ class Population(nn.Module):
                 for stack in stacks:
                     stack.reset_member(index, generator)
 
-    def collection_policy(self, conditioning: PartnerConditioning | None = None, before=(), after=()) -> TensorDictSequential:
+    def collection_policy(self, conditioning: PartnerConditioning | None = None, before=(), after=(),
+                          last=()) -> TensorDictSequential:
         """Conditioning (``self.conditioning`` by default), ``before`` (e.g. an online encoder writing the
         embedding), the actor, ``after`` (e.g. a module recording the action for the next step), then any
-        scripted opponent in slot 1."""
+        scripted opponent in slot 1, then ``last`` (a method's step stream: it sees every slot's action)."""
         # a fresh sampler around the shared actor network: its parameters are the collection policy's (workers
         # receive them), while the population's state dict keeps only self.actor's
         sampler = CollectionActor(self.actor.module[0].module)
         modules = [conditioning if conditioning is not None else self.conditioning, *before, sampler, *after]
         if self.scripted_opponent is not None:
             modules.append(self.scripted_opponent)
-        return TensorDictSequential(*modules)
+        return TensorDictSequential(*modules, *last)

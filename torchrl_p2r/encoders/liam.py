@@ -88,6 +88,7 @@ class LIAMEncoder(nn.Module):
             raise ValueError(f"LIAMEncoder observation_scale must be a finite number or [{observation_dim}] tensor, "
                              f"got shape {tuple(scale.shape)}")
         self.register_buffer("observation_scale", scale, persistent=False)
+        self.unit_scale = bool(scale.dim() == 0 and scale.item() == 1.0)  # x * 1.0 == x: the product is skipped
         self.observation_dim = _check_positive("observation_dim", observation_dim)
         self.num_actions = _check_positive("num_actions", num_actions)
         self.hidden = _check_positive("hidden", hidden)
@@ -97,6 +98,10 @@ class LIAMEncoder(nn.Module):
         self.lstm = nn.LSTM(self.input_dim, hidden)  # models.py:30
         self.fc1 = nn.Linear(hidden, fc)  # models.py:32
         self.embedding = nn.Linear(fc, embedding_dim)  # models.py:33
+        # row a + 1 is one_hot(a), row 0 (a = -1, "none") zeros: one index_select instead of one_hot's own checks
+        # and the mask's product, with the same values
+        self.register_buffer("action_rows", torch.cat([torch.zeros(1, num_actions), torch.eye(num_actions)]),
+                             persistent=False)
 
     # --- pieces -------------------------------------------------------------------------------
     def features(self, observation: torch.Tensor, prev_action: torch.Tensor, n_batch: int) -> torch.Tensor:
@@ -110,18 +115,22 @@ class LIAMEncoder(nn.Module):
             raise ValueError(f"LIAMEncoder observation has {obs.shape[-1]} features per agent (shape {tuple(observation.shape)}); "
                              f"this encoder was built for observation_dim={self.observation_dim}")
         dtype = self.fc1.weight.dtype
-        obs = obs.to(dtype) * self.observation_scale.to(dtype)  # e.g. uint8 boards
+        obs = obs.to(dtype)
+        if not self.unit_scale:
+            obs = obs * self.observation_scale.to(dtype)  # e.g. uint8 boards
         if not isinstance(prev_action, torch.Tensor) or prev_action.shape != lead:
             raise ValueError(f"LIAMEncoder prev_action must have shape {tuple(lead)}, got "
                              f"{getattr(prev_action, 'shape', type(prev_action).__name__)}")
         if prev_action.is_floating_point() or prev_action.dtype == torch.bool or prev_action.is_complex():
             raise TypeError(f"LIAMEncoder prev_action must be integer action indices (-1 = none), got dtype {prev_action.dtype}")
-        if prev_action.numel() and (prev_action.min() < -1 or prev_action.max() >= self.num_actions):
-            bad = prev_action[(prev_action < -1) | (prev_action >= self.num_actions)]
-            raise ValueError(f"LIAMEncoder prev_action must lie in [-1, {self.num_actions}) (-1 = none), got {bad.unique().tolist()}")
-        onehot = F.one_hot(prev_action.long().clamp_min(0), self.num_actions).to(dtype)
-        onehot = onehot * (prev_action >= 0).unsqueeze(-1).to(dtype)
-        return torch.cat([obs, onehot], -1)
+        if prev_action.numel():
+            low, high = torch.aminmax(prev_action)
+            if low < -1 or high >= self.num_actions:
+                bad = prev_action[(prev_action < -1) | (prev_action >= self.num_actions)]
+                raise ValueError(f"LIAMEncoder prev_action must lie in [-1, {self.num_actions}) (-1 = none), "
+                                 f"got {bad.unique().tolist()}")
+        onehot = self.action_rows.to(dtype).index_select(0, (prev_action.reshape(-1) + 1).long())
+        return torch.cat([obs, onehot.view(*lead, self.num_actions)], -1)
 
     def head(self, h: torch.Tensor) -> torch.Tensor:
         """z from the LSTM output (models.py:39-40)."""
@@ -359,9 +368,10 @@ class LIAMOnlineEncoder(TensorDictModuleBase):
         h = torch.zeros(n * A, H, device=obs.device) if h is None else h.reshape(n * A, H)
         c = torch.zeros(n * A, H, device=obs.device) if c is None else c.reshape(n * A, H)
         prev = torch.full((n * A,), -1, dtype=torch.long, device=obs.device) if prev is None else prev.reshape(n * A)
-        keep = (~reset).unsqueeze(-1)
-        h, c = torch.where(keep, h, 0.0), torch.where(keep, c, 0.0)
-        prev = torch.where(reset, -1, prev)
+        if reset.any():  # most steps start no episode
+            keep = (~reset).unsqueeze(-1)
+            h, c = torch.where(keep, h, 0.0), torch.where(keep, c, 0.0)
+            prev = torch.where(reset, -1, prev)
         z, h, c = self.encoder.step(obs, prev, h, c)
         tensordict.set(self.embedding_key, z.reshape(*E, A, -1))
         _set_next(tensordict, self.hidden_key, h.reshape(*E, A, H))

@@ -24,6 +24,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torchrl.envs import Transform
 
+from torchrl_p2r.step_stream import StepStream
 from torchrl_p2r.tasks.base import Task
 
 ROUTES = ("table", "online")
@@ -60,6 +61,12 @@ class RepresentationMethod(nn.Module):
     def collection_modules(self) -> tuple[list[TensorDictModuleBase], list[TensorDictModuleBase]]:
         """Modules placed before and after the actor in the collection policy (online route)."""
         return [], []
+
+    def step_stream(self) -> StepStream | None:
+        """A :class:`~torchrl_p2r.step_stream.StepStream` that the loop appends to the training collector's policy
+        (after any scripted opponent), so the method learns from each batch while it is collected; its ``update``
+        then takes the stream's results. Called once per collector; None (default): whole batches only."""
+        return None
 
     # ----- training ---------------------------------------------------------------------------------
     def next_embedding(self, batch: TensorDictBase) -> torch.Tensor:

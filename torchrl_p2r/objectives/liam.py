@@ -237,6 +237,13 @@ class LIAMLoss(LossModule):
 
     # --- the loss ----------------------------------------------------------------------------
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return self.terms(tensordict)
+
+    def terms(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """``forward`` without the context TorchRL's ``LossModule`` puts around it: its exploration type and
+        recurrent mode are process-wide, not per thread, so a loss computed beside a running collection would
+        switch that collection's sampling to deterministic and its recurrent modules to sequence mode. Nothing
+        here reads them."""
         x = self._inputs(tensordict)
         obs, action, is_init, valid = x["obs"], x["action"], x["is_init"], x["valid"]
         prev = previous_actions(action, is_init, x["first_prev"])  # [B, T, 2]
@@ -298,8 +305,9 @@ def _state_along(loss: LIAMLoss, td: TensorDictBase) -> TensorDictBase:
 def liam_step(loss: LIAMLoss, optimizer: torch.optim.Optimizer, chunk: TensorDictBase,
               max_grad_norm: float | None = LIAM_MAX_GRAD_NORM) -> TensorDictBase:
     """One Adam step on ``loss_observation + loss_action`` of a chunk [B, T], both gradient groups clipped to
-    ``max_grad_norm`` (None: no clip); returns the loss module's output."""
-    out = loss(chunk)
+    ``max_grad_norm`` (None: no clip); returns the loss module's output. Safe beside a collection in another
+    thread (``LIAMLoss.terms``)."""
+    out = loss.terms(chunk)
     total = sum(v for key, v in out.items() if key.startswith("loss_"))
     optimizer.zero_grad()
     total.backward()
@@ -307,6 +315,14 @@ def liam_step(loss: LIAMLoss, optimizer: torch.optim.Optimizer, chunk: TensorDic
         loss.clip_grad_norm_(max_grad_norm)
     optimizer.step()
     return out
+
+
+def liam_chunk_step(loss: LIAMLoss, optimizer: torch.optim.Optimizer, chunk: TensorDictBase,
+                    max_grad_norm: float | None = LIAM_MAX_GRAD_NORM) -> TensorDictBase | None:
+    """``liam_step`` on a chunk with a learner step, None (no step) for a chunk without one."""
+    if not loss.valid_steps(chunk).any():
+        return None
+    return liam_step(loss, optimizer, chunk, max_grad_norm)
 
 
 def liam_update(
@@ -317,13 +333,17 @@ def liam_update(
     chunk_steps: int | None = LIAM_BPTT_STEPS,
     epochs: int = LIAM_EPOCHS,
     max_grad_norm: float | None = LIAM_MAX_GRAD_NORM,
+    first_pass: list | None = None,
 ) -> dict[str, float]:
     """The authors' representation update on one iteration's batch [B, T] (module docstring): for each of
     ``epochs`` passes, the time axis is cut into chunks of ``chunk_steps`` steps (None: the whole sequence),
     and each chunk is one Adam step on ``loss_observation + loss_action``, with both gradient groups
     clipped to ``max_grad_norm``. A chunk starts from the collection-time state stored in the batch (the
     online module's keys); when absent it is computed first with the current weights. Chunks with no
-    learner step are skipped. Returns the mean of each output over the gradient steps."""
+    learner step are skipped. Returns the mean of each output over the gradient steps.
+
+    ``first_pass``: the first pass's ``liam_chunk_step`` outputs, chunk by chunk, when it already ran on this
+    batch's chunks while the batch was collected (``LIAMMethod``'s step stream); the other passes run here."""
     if batch.ndim != 2:
         raise ValueError(f"liam_update needs a batch [B, T], got batch_size {tuple(batch.shape)}")
     T = batch.shape[1]
@@ -333,19 +353,29 @@ def liam_update(
         raise ValueError(f"liam_update chunk_steps must be a positive int or None, got {chunk_steps!r}")
     if not isinstance(epochs, int) or epochs < 1:
         raise ValueError(f"liam_update epochs must be a positive int, got {epochs!r}")
+    chunks = -(-T // chunk_steps)
+    if first_pass is not None and len(first_pass) != chunks:
+        raise ValueError(f"liam_update first_pass has {len(first_pass)} chunk outputs; a batch of {T} steps in chunks "
+                         f"of {chunk_steps} has {chunks}")
     k = loss.tensor_keys
     if chunk_steps < T and (k.hidden not in batch.keys(True) or k.cell not in batch.keys(True)
                             or k.prev_action not in batch.keys(True)):
         batch = _state_along(loss, batch)
+
+    def outputs():
+        for epoch in range(epochs):
+            if epoch == 0 and first_pass is not None:
+                yield from first_pass
+                continue
+            for start in range(0, T, chunk_steps):
+                yield liam_chunk_step(loss, optimizer, batch[:, start:start + chunk_steps], max_grad_norm)
+
     totals: dict[str, float] = {}
     count = 0
-    for _ in range(epochs):
-        for start in range(0, T, chunk_steps):
-            chunk = batch[:, start:start + chunk_steps]
-            if not loss.valid_steps(chunk).any():
-                continue
-            out = liam_step(loss, optimizer, chunk, max_grad_norm)
-            for key, v in out.items():
-                totals[key] = totals.get(key, 0.0) + float(v.detach())
-            count += 1
+    for out in outputs():
+        if out is None:
+            continue
+        for key, v in out.items():
+            totals[key] = totals.get(key, 0.0) + (v if isinstance(v, float) else float(v.detach()))
+        count += 1
     return {key: v / max(count, 1) for key, v in totals.items()}

@@ -1,0 +1,101 @@
+"""The step stream: what it hands over equals the collected batch, and LIAM's update fed by it in a second process
+computes exactly what the sequential loop computes."""
+import os
+import signal
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_experiment import rows, toy_config, toy_experiment  # noqa: E402
+
+from torchrl_p2r.methods.liam_process import LIAMUpdateProcess  # noqa: E402
+from torchrl_p2r.step_stream import StepStream  # noqa: E402
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+class Recorder:
+    """A consumer that keeps a copy of every chunk it is told of, as it is told."""
+
+    def __init__(self):
+        self.chunks, self.opened = [], 0
+
+    def open(self, buffer):
+        self.buffer, self.opened = buffer, self.opened + 1
+
+    def chunk(self, start, stop):
+        self.chunks.append((start, stop, self.buffer[:, start:stop].clone()))
+
+    def close(self):
+        pass
+
+
+def test_streamed_chunks_equal_the_collected_batch_and_unexpected_calls_pass_through(tmp_path):
+    exp = toy_experiment(toy_config(method="liam"), tmp_path)  # batches of 20 steps, chunks of 5
+    recorder = Recorder()
+    stream = StepStream(["is_init", ("agents", "observation"), ("agents", "action"), ("agents", "liam_h")], 6, recorder)
+    collector = exp._make_collector(2 * exp.frames_per_batch, stream)  # its spec probe calls the policy: not expected
+    assert recorder.opened == 0 and not stream.complete
+    for _ in range(2):
+        recorder.chunks = []
+        stream.expect(20)
+        batch = next(collector).reshape(8, 20)
+        assert stream.complete and recorder.opened in (1, 2)
+        assert [(a, b) for a, b, _ in recorder.chunks] == [(0, 6), (6, 12), (12, 18), (18, 20)]  # the last one short
+        for start, stop, chunk in recorder.chunks:
+            for key in chunk.keys(True, True):
+                assert torch.equal(chunk.get(key), batch[:, start:stop].get(key)), (start, key)
+    stream.expect(20)
+    exp.collection_policy(stream=stream)(exp.make_env(8, seed=0).reset())  # one call seen ...
+    assert not stream.complete  # ... of 20
+    collector.shutdown()
+    assert recorder.buffer.is_shared()  # a consumer in another process reads it in place
+
+
+def test_step_stream_rejects_bad_sizes():
+    with pytest.raises(ValueError, match="chunk_steps must be a positive int, got 0"):
+        StepStream(["is_init"], 0, Recorder())
+    with pytest.raises(ValueError, match="positive number of steps, got 0"):
+        StepStream(["is_init"], 5, Recorder()).expect(0)
+
+
+def test_liam_streamed_to_a_second_process_equals_the_sequential_loop_bit_for_bit(tmp_path, monkeypatch):
+    """The update of each batch runs in a child process while the batch is collected; every weight, Adam moment and
+    logged loss equals the sequential loop's (overlap_representation=false: no stream, the update after PPO)."""
+    taken = []
+    results = LIAMUpdateProcess.results
+    monkeypatch.setattr(LIAMUpdateProcess, "results", lambda self: taken.append(self.process.pid) or results(self))
+    streamed = toy_experiment(toy_config(method="liam"), tmp_path / "streamed")
+    streamed.run()
+    assert len(taken) == 4 and len(set(taken)) == 1  # every batch's update came from the one child
+    sequential = toy_experiment(toy_config("overlap_representation=false", method="liam"), tmp_path / "sequential")
+    sequential.run()
+    a, b = streamed.method.state_dict(), sequential.method.state_dict()
+    assert a.keys() == b.keys()
+    for key in a:
+        if isinstance(a[key], torch.Tensor):
+            assert torch.equal(a[key], b[key]), key
+    for moment in ("exp_avg", "exp_avg_sq"):
+        for i, state in a["_extra_state"]["optimizer"]["state"].items():
+            assert torch.equal(state[moment], b["_extra_state"]["optimizer"]["state"][i][moment]), (i, moment)
+    for name in ("repr/loss_observation", "repr/loss_action", "ppo/loss_objective"):
+        assert rows(tmp_path / "streamed", name) == rows(tmp_path / "sequential", name), name
+    assert streamed.method.process.process is None  # the loop's end stopped the child
+
+
+def test_a_dead_update_process_stops_the_update_naming_it(tmp_path):
+    exp = toy_experiment(toy_config("frames=320", method="liam"), tmp_path)
+    stream = exp.step_stream()
+    collector = exp._make_collector(exp.frames_per_batch, stream)
+    stream.expect(20)
+    batch = next(collector).reshape(8, 20)
+    collector.shutdown()
+    child = exp.method.process.process
+    os.kill(child.pid, signal.SIGKILL)
+    child.join()
+    with pytest.raises(RuntimeError, match=r"LIAM's update process \(pid \d+, exit code -9\)"):
+        exp.method.update(batch, 1, exp.frames_per_batch)
+    stream.close()

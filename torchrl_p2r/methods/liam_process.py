@@ -1,0 +1,142 @@
+"""LIAM's update in a second process, fed chunk by chunk while its batch is collected (a ``StepStream`` consumer).
+
+Why a process: a thread beside the collection shares the GIL with it, and every one of the collection's small
+torch ops then hands the GIL over (measured here: a GIL-free matmul loop in a thread slows the collection
+1.7x, the same loop in another process 1.04x; benchmarks/pipeline_profile.py gives the loop's times).
+
+What it computes is the sequential loop's update, bit for bit: the child starts each batch from the parent's
+weights and Adam state, runs ``liam_chunk_step`` on the buffer's chunks in order, and the parent loads the child's
+weights and Adam state back when the batch's update is taken (``results``). The parent stays the authority for
+everything else (checkpoints, evaluation, the collection's copy of the encoder).
+"""
+from __future__ import annotations
+
+import io
+import traceback
+from collections.abc import Callable
+
+import torch
+from tensordict import TensorDictBase
+
+from torchrl_p2r.objectives.liam import LIAMLoss, liam_chunk_step
+
+
+def _pack(loss: LIAMLoss, optimizer: torch.optim.Optimizer) -> bytes:
+    data = io.BytesIO()
+    torch.save({"loss": loss.state_dict(), "optimizer": optimizer.state_dict()}, data)
+    return data.getvalue()
+
+
+def _unpack(blob: bytes, loss: LIAMLoss, optimizer: torch.optim.Optimizer) -> None:
+    state = torch.load(io.BytesIO(blob), weights_only=True)
+    loss.load_state_dict(state["loss"])
+    optimizer.load_state_dict(state["optimizer"])
+
+
+def _serve(conn, build: Callable[[], tuple[LIAMLoss, torch.optim.Optimizer]], max_grad_norm, threads: int) -> None:
+    """The child: answers the parent's messages until the pipe closes (the parent ended, even by kill -9)."""
+    torch.set_num_threads(threads)
+    loss, optimizer = build()
+    buffer = None
+    while True:
+        try:
+            kind, *args = conn.recv()
+        except (EOFError, OSError):
+            return
+        try:
+            if kind == "load":
+                _unpack(args[0], loss, optimizer)
+            elif kind == "buffer":
+                buffer = args[0]
+                buffer = buffer.reshape(-1, buffer.shape[-1])  # [B, T], as the loop's batch
+            elif kind == "chunk":
+                out = liam_chunk_step(loss, optimizer, buffer[:, args[0]:args[1]], max_grad_norm)
+                conn.send(("out", None if out is None else {k: float(v.detach()) for k, v in out.items()}))
+            elif kind == "state":
+                conn.send(("state", _pack(loss, optimizer)))
+        except Exception:  # noqa: BLE001 - the parent raises it, naming the child
+            conn.send(("error", traceback.format_exc()))
+
+
+class LIAMUpdateProcess:
+    """The parent's handle: ``open``/``chunk``/``close`` from the stream, ``results`` from ``LIAMMethod.update``.
+
+    Args:
+        loss, optimizer: the parent's (authoritative) LIAM loss module and its Adam.
+        build: a picklable function building a fresh ``(loss, optimizer)`` alike, in the child.
+        max_grad_norm: as ``liam_chunk_step``'s.
+    """
+
+    def __init__(self, loss: LIAMLoss, optimizer: torch.optim.Optimizer,
+                 build: Callable[[], tuple[LIAMLoss, torch.optim.Optimizer]], max_grad_norm: float | None):
+        self.loss, self.optimizer, self.build, self.max_grad_norm = loss, optimizer, build, max_grad_norm
+        self.process = self.conn = None
+        self.buffer = None  # the buffer the child holds
+        self.in_sync = False  # the child's weights and Adam state are the parent's
+        self.sent = 0  # chunks sent for the current batch
+
+    def stale(self) -> None:
+        """The parent's weights or Adam state changed outside the child (a load, an update without the stream)."""
+        self.in_sync = False
+
+    # ----- StreamConsumer ------------------------------------------------------------------------------
+    def open(self, buffer: TensorDictBase) -> None:
+        if self.process is None:
+            context = torch.multiprocessing.get_context("spawn")
+            self.conn, child = context.Pipe()
+            self.process = context.Process(target=_serve, name="liam-update", daemon=True,
+                                           args=(child, self.build, self.max_grad_norm, torch.get_num_threads()))
+            self.process.start()
+            child.close()
+        if not self.in_sync:
+            self._send("load", _pack(self.loss, self.optimizer))
+            self.in_sync = True
+        if buffer is not self.buffer:
+            self._send("buffer", buffer)
+            self.buffer = buffer
+        self.sent = 0
+
+    def chunk(self, start: int, stop: int) -> None:
+        self._send("chunk", start, stop)
+        self.sent += 1
+
+    def close(self) -> None:
+        if self.process is not None:
+            self.conn.close()  # the child returns at EOF
+            self.process.join(timeout=10)
+            if self.process.is_alive():
+                self.process.kill()
+            self.process = self.conn = self.buffer = None
+            self.in_sync = False
+
+    # ----- the update -----------------------------------------------------------------------------------
+    def results(self) -> list[dict | None]:
+        """The outputs of the batch's chunks in order (waiting for them); the parent then holds the child's
+        weights and Adam state."""
+        outs = [self._receive("out") for _ in range(self.sent)]
+        self.sent = 0
+        self._send("state")
+        _unpack(self._receive("state"), self.loss, self.optimizer)
+        return outs
+
+    def _send(self, *message) -> None:
+        try:
+            self.conn.send(message)
+        except (BrokenPipeError, OSError) as err:
+            raise RuntimeError(f"LIAM's update process ({self._who()}) is gone: {err}") from None
+
+    def _receive(self, kind: str):
+        try:
+            got, payload = self.conn.recv()
+        except (EOFError, OSError):
+            raise RuntimeError(f"LIAM's update process ({self._who()}) ended before answering") from None
+        if got == "error":  # what it still has to answer is of no use: a later batch starts a fresh one
+            self.close()
+            raise RuntimeError(f"LIAM's update process failed:\n{payload}")
+        if got != kind:
+            raise RuntimeError(f"LIAM's update process answered {got!r} where {kind!r} was due")
+        return payload
+
+    def _who(self) -> str:
+        code = self.process.exitcode if self.process is not None else None
+        return f"pid {self.process.pid}, exit code {code}" if self.process is not None else "not started"

@@ -1,0 +1,77 @@
+"""A batch handed to a method while it is being collected, so that its update can begin before the batch is whole.
+
+    stream = StepStream(keys, chunk_steps=5, consumer=c)   # the last module of the training collection policy
+    stream.expect(steps_per_batch)     # the loop, before each batch: the next calls are that batch's steps
+    batch = next(collector)            # meanwhile: c.open(buffer) at the first step, c.chunk(start, stop) per chunk
+
+Each expected step's ``keys`` are copied into ``buffer`` ``[*E, steps]`` (shared memory: a consumer in another
+process reads it in place), and after every ``chunk_steps`` steps (and the batch's last) the consumer is told
+which steps are complete. The policy's input at a step holds what the collector stores for that step (its
+observation, state keys and the actions just chosen), so ``buffer[:, start:stop]`` equals the same slice of the
+batch the collector then yields (tests/test_step_stream.py). Calls that are not expected (the collector's spec
+probe at construction, test episodes) pass through untouched.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Protocol
+
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+
+
+class StreamConsumer(Protocol):
+    def open(self, buffer: TensorDictBase) -> None:
+        """A batch begins; its steps will be written into ``buffer`` (the same object while shapes stay)."""
+
+    def chunk(self, start: int, stop: int) -> None:
+        """Steps ``start:stop`` of the batch are in the buffer."""
+
+    def close(self) -> None:
+        """No more batches."""
+
+
+class StepStream(TensorDictModuleBase):
+    """Copies ``keys`` of each expected step into a shared buffer and tells ``consumer`` when a chunk is complete."""
+
+    def __init__(self, keys: Sequence[NestedKey], chunk_steps: int, consumer: StreamConsumer):
+        super().__init__()
+        if not isinstance(chunk_steps, int) or isinstance(chunk_steps, bool) or chunk_steps < 1:
+            raise ValueError(f"StepStream chunk_steps must be a positive int, got {chunk_steps!r}")
+        self.in_keys, self.out_keys = list(keys), []
+        self.chunk_steps, self.consumer = chunk_steps, consumer
+        self.steps = self.done = 0  # the expected batch's length and the steps of it seen
+        self.buffer: TensorDictBase | None = None
+
+    def expect(self, steps: int) -> None:
+        """The next ``steps`` calls are one batch's steps, in order."""
+        if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:
+            raise ValueError(f"StepStream.expect needs a positive number of steps, got {steps!r}")
+        self.steps, self.done = steps, 0
+
+    @property
+    def complete(self) -> bool:
+        """Whether every step of the expected batch went through."""
+        return self.steps > 0 and self.done == self.steps
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self.done >= self.steps:
+            return tensordict
+        step = tensordict.select(*self.in_keys, strict=False)
+        time_dim = tensordict.ndim
+        if self.done == 0:
+            template = step.unsqueeze(time_dim)
+            shape = (*tensordict.shape, self.steps)
+            if (self.buffer is None or tuple(self.buffer.shape) != shape
+                    or set(self.buffer.keys(True, True)) != set(template.keys(True, True))):
+                self.buffer = template.expand(*shape).clone().share_memory_()
+            self.consumer.open(self.buffer)
+        self.buffer[(slice(None),) * time_dim + (self.done,)] = step
+        self.done += 1
+        if self.done % self.chunk_steps == 0 or self.done == self.steps:
+            self.consumer.chunk(self.done - 1 - (self.done - 1) % self.chunk_steps, self.done)
+        return tensordict
+
+    def close(self) -> None:
+        self.consumer.close()
