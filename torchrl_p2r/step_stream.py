@@ -58,6 +58,52 @@ class StepStream(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self.done >= self.steps:
             return tensordict
+        time_dim = tensordict.ndim
+        if self.done == 0:
+            template = tensordict.select(*self.in_keys, strict=False).unsqueeze(time_dim)
+            shape = (*tensordict.shape, self.steps)
+            if (self.buffer is None or tuple(self.buffer.shape) != shape
+                    or set(self.buffer.keys(True, True)) != set(template.keys(True, True))):
+                self.buffer = template.expand(*shape).clone().share_memory_()
+                self.leaves = [(key, self.buffer.get(key)) for key in self.buffer.keys(True, True)]
+            self.consumer.open(self.buffer)
+        for key, leaf in self.leaves:  # leaf by leaf: a TensorDict select and indexed write cost 3x more per step
+            leaf.select(time_dim, self.done).copy_(tensordict.get(key))
+        self.done += 1
+        if self.done % self.chunk_steps == 0 or self.done == self.steps:
+            self.consumer.chunk(self.done - 1 - (self.done - 1) % self.chunk_steps, self.done)
+        return tensordict
+
+    def close(self) -> None:
+        """No more batches."""
+
+
+class StepStream(TensorDictModuleBase):
+    """Copies ``keys`` of each expected step into a shared buffer and tells ``consumer`` when a chunk is complete."""
+
+    def __init__(self, keys: Sequence[NestedKey], chunk_steps: int, consumer: StreamConsumer):
+        super().__init__()
+        if not isinstance(chunk_steps, int) or isinstance(chunk_steps, bool) or chunk_steps < 1:
+            raise ValueError(f"StepStream chunk_steps must be a positive int, got {chunk_steps!r}")
+        self.in_keys, self.out_keys = list(keys), []
+        self.chunk_steps, self.consumer = chunk_steps, consumer
+        self.steps = self.done = 0  # the expected batch's length and the steps of it seen
+        self.buffer: TensorDictBase | None = None
+
+    def expect(self, steps: int) -> None:
+        """The next ``steps`` calls are one batch's steps, in order."""
+        if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:
+            raise ValueError(f"StepStream.expect needs a positive number of steps, got {steps!r}")
+        self.steps, self.done = steps, 0
+
+    @property
+    def complete(self) -> bool:
+        """Whether every step of the expected batch went through."""
+        return self.steps > 0 and self.done == self.steps
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self.done >= self.steps:
+            return tensordict
         step = tensordict.select(*self.in_keys, strict=False)
         time_dim = tensordict.ndim
         if self.done == 0:

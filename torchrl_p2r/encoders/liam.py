@@ -237,6 +237,10 @@ def _set_next(tensordict: TensorDictBase, key: tuple, value: torch.Tensor) -> No
     """``tensordict[("next", *key)] = value``, first creating each missing ``("next", *prefix)`` with the
     batch size of the root's ``prefix`` (("next", "agents") as [*E, 2]): a sub-TensorDict created
     implicitly would get [*E] and no longer stack with the env's ("next", "agents") in a collector."""
+    parent = tensordict.get(("next", *key[:-1]), None)
+    if parent is not None:  # the usual case after the first key of a step: one lookup, one write
+        parent.set(key[-1], value)
+        return
     for depth in range(len(key)):
         nested = ("next", *key[:depth])
         if tensordict.get(nested, None) is None:

@@ -96,8 +96,6 @@ class LIAMMethod(RepresentationMethod):
             first_pass = self.process.results()
         stats = liam_update(self.loss_module, self.optimizer, batch, chunk_steps=self.options.bptt_steps,
                             epochs=self.options.epochs, max_grad_norm=self.options.max_grad_norm, first_pass=first_pass)
-        if self.process is not None and (first_pass is None or self.options.epochs > 1):
-            self.process.stale()  # trained here
         self._publish()
         return {f"repr/{k}": v for k, v in stats.items()}, None
 
@@ -133,5 +131,3 @@ class LIAMMethod(RepresentationMethod):
 
     def set_extra_state(self, state) -> None:
         self.optimizer.load_state_dict(state["optimizer"])
-        if self.process is not None:
-            self.process.stale()

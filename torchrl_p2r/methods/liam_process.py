@@ -4,10 +4,12 @@ Why a process: a thread beside the collection shares the GIL with it, and every 
 torch ops then hands the GIL over (measured here: a GIL-free matmul loop in a thread slows the collection
 1.7x, the same loop in another process 1.04x; benchmarks/pipeline_profile.py gives the loop's times).
 
-What it computes is the sequential loop's update, bit for bit: the child starts each batch from the parent's
-weights and Adam state, runs ``liam_chunk_step`` on the buffer's chunks in order, and the parent loads the child's
-weights and Adam state back when the batch's update is taken (``results``). The parent stays the authority for
-everything else (checkpoints, evaluation, the collection's copy of the encoder).
+What it computes is the sequential loop's update, bit for bit: the child runs ``liam_chunk_step`` on the buffer's
+chunks in order, on the parent's own weights and Adam moments, which live in shared memory (the first update is
+computed on copies and loaded back, because Adam creates its moments at its first step; from then on nothing is
+copied). The parent reads them only once the batch's update is taken (``results``): it stays the authority for
+checkpoints, evaluation and the collection's copy of the encoder, and a load into it (a resume) reaches the child
+at the next batch.
 """
 from __future__ import annotations
 
@@ -33,6 +35,16 @@ def _unpack(blob: bytes, loss: LIAMLoss, optimizer: torch.optim.Optimizer) -> No
     optimizer.load_state_dict(state["optimizer"])
 
 
+def _adopt(loss: LIAMLoss, optimizer: torch.optim.Optimizer, params: dict, moments: list[dict]):
+    """The child computes on the parent's shared tensors from now on: its parameters become them, and a fresh
+    optimizer alike holds the parent's moments."""
+    loss.load_state_dict(params, assign=True)
+    optimizer = type(optimizer)(loss.parameters(), **optimizer.defaults)
+    for param, state in zip(loss.parameters(), moments):
+        optimizer.state[param] = state
+    return optimizer
+
+
 def _serve(conn, build: Callable[[], tuple[LIAMLoss, torch.optim.Optimizer]], max_grad_norm, threads: int) -> None:
     """The child: answers the parent's messages until the pipe closes (the parent ended, even by kill -9)."""
     torch.set_num_threads(threads)
@@ -46,6 +58,8 @@ def _serve(conn, build: Callable[[], tuple[LIAMLoss, torch.optim.Optimizer]], ma
         try:
             if kind == "load":
                 _unpack(args[0], loss, optimizer)
+            elif kind == "adopt":
+                optimizer = _adopt(loss, optimizer, *args)
             elif kind == "buffer":
                 buffer = args[0]
                 buffer = buffer.reshape(-1, buffer.shape[-1])  # [B, T], as the loop's batch
@@ -72,12 +86,25 @@ class LIAMUpdateProcess:
         self.loss, self.optimizer, self.build, self.max_grad_norm = loss, optimizer, build, max_grad_norm
         self.process = self.conn = None
         self.buffer = None  # the buffer the child holds
-        self.in_sync = False  # the child's weights and Adam state are the parent's
+        self.adopted = None  # the parent's tensors the child computes on (held: an id alone could be reused); None: copies
+        self.copied = False  # the child computes the batch on copies, to be loaded back
         self.sent = 0  # chunks sent for the current batch
 
-    def stale(self) -> None:
-        """The parent's weights or Adam state changed outside the child (a load, an update without the stream)."""
-        self.in_sync = False
+    def _tensors(self) -> list[torch.Tensor]:
+        params = list(self.loss.parameters())
+        return params + [t for p in params for t in self.optimizer.state.get(p, {}).values()]
+
+    def _adopted(self) -> bool:
+        now = self._tensors()
+        return self.adopted is not None and len(now) == len(self.adopted) and all(a is b for a, b in zip(now, self.adopted))
+
+    def _share(self) -> None:
+        """Moves the parent's weights and Adam moments to shared memory and has the child compute on them."""
+        for tensor in self._tensors():
+            tensor.share_memory_()
+        params = list(self.loss.parameters())
+        self._send("adopt", self.loss.state_dict(), [self.optimizer.state[p] for p in params])
+        self.adopted = self._tensors()
 
     # ----- StreamConsumer ------------------------------------------------------------------------------
     def open(self, buffer: TensorDictBase) -> None:
@@ -88,9 +115,12 @@ class LIAMUpdateProcess:
                                            args=(child, self.build, self.max_grad_norm, torch.get_num_threads()))
             self.process.start()
             child.close()
-        if not self.in_sync:
-            self._send("load", _pack(self.loss, self.optimizer))
-            self.in_sync = True
+        if not self._adopted():  # a new child, or the parent's state was replaced (a load)
+            if all(self.optimizer.state.get(p) for p in self.loss.parameters()):
+                self._share()
+            else:  # no Adam moments yet (a fresh run): this update runs on copies, loaded back after it
+                self._send("load", _pack(self.loss, self.optimizer))
+                self.adopted, self.copied = None, True
         if buffer is not self.buffer:
             self._send("buffer", buffer)
             self.buffer = buffer
@@ -106,17 +136,19 @@ class LIAMUpdateProcess:
             self.process.join(timeout=10)
             if self.process.is_alive():
                 self.process.kill()
-            self.process = self.conn = self.buffer = None
-            self.in_sync = False
+            self.process = self.conn = self.buffer = self.adopted = None
 
     # ----- the update -----------------------------------------------------------------------------------
     def results(self) -> list[dict | None]:
-        """The outputs of the batch's chunks in order (waiting for them); the parent then holds the child's
-        weights and Adam state."""
+        """The outputs of the batch's chunks in order (waiting for them); the parent's weights and moments are then
+        the updated ones."""
         outs = [self._receive("out") for _ in range(self.sent)]
         self.sent = 0
-        self._send("state")
-        _unpack(self._receive("state"), self.loss, self.optimizer)
+        if self.copied:
+            self._send("state")
+            _unpack(self._receive("state"), self.loss, self.optimizer)
+            self.copied = False
+            self._share()
         return outs
 
     def _send(self, *message) -> None:
