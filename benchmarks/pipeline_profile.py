@@ -15,7 +15,8 @@ Part 2, for the first method: the components of one iteration measured apart (me
 env stepped with random actions, the collection policy on the env's outputs, a full collector batch (overhead
 = collector - env - policy), GAE, the PPO epochs, and one representation update on that batch alone (made due for
 a table method); the total puts that update beside PPO's epochs when ``overlap_representation`` is on (its time
-beyond PPO's is what it adds), after them otherwise. Extra arguments are recipe options (key=value).
+beyond PPO's is what it adds), beside the collection and PPO for a method whose update is streamed to a second
+process while its batch is collected (LIAM), after PPO otherwise. Extra arguments are recipe options (key=value).
 """
 from __future__ import annotations
 
@@ -124,8 +125,13 @@ def components(method: str, repeats: int, overrides: list[str], profile_ops: int
                 update_now()
             print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=profile_ops))
     collector.shutdown()
-    beside = cfg.overlap_representation  # the update runs in a second thread beside PPO's epochs
-    rows[TOTAL] = rows["collector, total"] + rows[gae] + (max(rows[epochs], update) if beside else rows[epochs] + update)
+    main_thread = rows["collector, total"] + rows[gae] + rows[epochs]
+    if exp.step_stream() is not None:  # the update runs in its own process, beside the collection and PPO
+        rows[TOTAL] = max(main_thread, update)
+    elif cfg.overlap_representation:  # in a second thread beside PPO's epochs
+        rows[TOTAL] = rows["collector, total"] + rows[gae] + max(rows[epochs], update)
+    else:
+        rows[TOTAL] = main_thread + update
     return rows
 
 

@@ -163,8 +163,9 @@ def test_resume_is_exact_episodes_crossing_iterations(tmp_path, method):
 
 @pytest.mark.parametrize("method", [m for m in METHODS if m != "none"])
 def test_the_overlapped_representation_update_gives_the_sequential_results(tmp_path, method):
-    """overlap_representation runs the method's update in a second thread beside PPO's epochs; every logged value
-    (and the final weights) must be those of the sequential loop."""
+    """overlap_representation runs the method's update in a second thread beside PPO's epochs (LIAM's in a second
+    process, chunk by chunk while the batch is collected); every logged value (and the final weights) must be those
+    of the sequential loop."""
     runs = {}
     for overlap in ("false", "true"):
         exp = toy_experiment(toy_config("frames=640", f"overlap_representation={overlap}", method=method),

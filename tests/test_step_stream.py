@@ -2,7 +2,9 @@
 computes exactly what the sequential loop computes."""
 import os
 import signal
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -99,3 +101,41 @@ def test_a_dead_update_process_stops_the_update_naming_it(tmp_path):
     with pytest.raises(RuntimeError, match=r"LIAM's update process \(pid \d+, exit code -9\)"):
         exp.method.update(batch, 1, exp.frames_per_batch)
     stream.close()
+
+
+CHILD_OF_A_KILLED_RUN = """
+import sys, time
+sys.path.insert(0, {tests!r})
+from test_experiment import toy_config, toy_experiment
+exp = toy_experiment(toy_config(method="liam"), {run!r})
+stream = exp.step_stream()
+collector = exp._make_collector(exp.frames_per_batch, stream)
+stream.expect(20)
+next(collector)
+print(exp.method.process.process.pid, flush=True)
+time.sleep(600)
+"""
+
+
+def _ended(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/status").read_text()
+    except FileNotFoundError:
+        return True
+    return "State:\tZ" in state  # a zombie has ended (whoever adopted it has not reaped it yet)
+
+
+def test_the_update_process_ends_when_its_run_is_killed(tmp_path):
+    script = CHILD_OF_A_KILLED_RUN.format(tests=str(Path(__file__).resolve().parent), run=str(tmp_path / "run"))
+    run = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        child = int(run.stdout.readline())
+        assert not _ended(child)
+        run.send_signal(signal.SIGKILL)
+        run.wait(timeout=30)
+        deadline = time.monotonic() + 30
+        while not _ended(child) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _ended(child), f"LIAM's update process {child} outlived its killed run"
+    finally:
+        run.kill()

@@ -420,7 +420,8 @@ class Experiment:
         bar = tqdm(total=self.iterations, initial=self.iteration, desc="iterations", unit="it", dynamic_ncols=True)
         # a second thread for the representation update (torch ops release the GIL, numba kernels are nogil): a
         # second core hides its cost; the results are those of the sequential loop (the method draws from the
-        # loop's generator only, PPO from torch's global RNG)
+        # loop's generator only, PPO from torch's global RNG). A method with a step stream (LIAM) has begun its
+        # update while the batch was collected, in its own process; this thread then waits for it
         overlap = (concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="representation")
                    if option(cfg, "overlap_representation", False) and self.method.embedding_dim else None)
         last_return = float("nan")

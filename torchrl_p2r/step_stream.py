@@ -3,6 +3,7 @@
     stream = StepStream(keys, chunk_steps=5, consumer=c)   # the last module of the training collection policy
     stream.expect(steps_per_batch)     # the loop, before each batch: the next calls are that batch's steps
     batch = next(collector)            # meanwhile: c.open(buffer) at the first step, c.chunk(start, stop) per chunk
+    if stream.take(): ...              # the method's update: the batch went through whole, c has every chunk
 
 Each expected step's ``keys`` are copied into ``buffer`` ``[*E, steps]`` (shared memory: a consumer in another
 process reads it in place), and after every ``chunk_steps`` steps (and the batch's last) the consumer is told
@@ -55,6 +56,11 @@ class StepStream(TensorDictModuleBase):
         """Whether every step of the expected batch went through."""
         return self.steps > 0 and self.done == self.steps
 
+    def take(self) -> bool:
+        """True once per streamed batch: when every step of the expected batch went through since ``expect``."""
+        whole, self.steps, self.done = self.complete, 0, 0
+        return whole
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self.done >= self.steps:
             return tensordict
@@ -100,6 +106,11 @@ class StepStream(TensorDictModuleBase):
     def complete(self) -> bool:
         """Whether every step of the expected batch went through."""
         return self.steps > 0 and self.done == self.steps
+
+    def take(self) -> bool:
+        """True once per streamed batch: when every step of the expected batch went through since ``expect``."""
+        whole, self.steps, self.done = self.complete, 0, 0
+        return whole
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self.done >= self.steps:

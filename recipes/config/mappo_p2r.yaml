@@ -15,8 +15,9 @@ init_seeds: null           # e.g. [0,1,2,3,4]: the policies' initial weights in 
                            # alone (appendix B.3: 10 agents from 5 seeds, 2 per seed); null: all from `seed`
 device: cpu
 threads: 1                 # torch intra-op threads; 1 is fastest for these small batched ops on a shared CPU
-overlap_representation: true  # the method's update in a second thread beside PPO's epochs (no shared parameter or
-                           # random stream: the same results as false); a second free core hides its cost
+overlap_representation: true  # the method's update beside the loop, the same results as false: P2R/AMF/CARL's in a
+                           # second thread beside PPO's epochs; LIAM's in a second process, fed each chunk of the
+                           # batch as it is collected (in-process collector); a second free core hides its cost
 frames: 3_072_000          # env frames (steps x envs); a multiple of num_envs * steps_per_batch
 num_envs: 128              # in total, split over collector workers; a multiple of population (x workers)
 steps_per_batch: 50        # per env per iteration; a multiple of the methods' segment_len (50)

@@ -88,8 +88,7 @@ class LIAMMethod(RepresentationMethod):
 
     def update(self, batch: TensorDictBase, iteration: int, frames: int):
         first_pass = None
-        if self.stream is not None and self.stream.complete:
-            self.stream.steps = 0  # taken
+        if self.stream is not None and self.stream.take():
             if self.stream.buffer.shape != batch.shape:
                 raise RuntimeError(f"LIAM's stream holds a batch of shape {tuple(self.stream.buffer.shape)}, the "
                                    f"update got {tuple(batch.shape)}")

@@ -108,6 +108,9 @@ class LIAMUpdateProcess:
 
     # ----- StreamConsumer ------------------------------------------------------------------------------
     def open(self, buffer: TensorDictBase) -> None:
+        if self.sent:  # chunks of an earlier batch changed the weights, and no update took them
+            raise RuntimeError(f"LIAM's update process trained {self.sent} chunks of a batch whose update was never "
+                               "taken (its collection stopped?); a new batch cannot start from that state")
         if self.process is None:
             context = torch.multiprocessing.get_context("spawn")
             self.conn, child = context.Pipe()
