@@ -1,14 +1,15 @@
-"""What work beside the collection costs it: in a thread of the same process, or in another process.
+"""What LIAM's update costs the collection running beside it: in a thread of the same process, or in another process.
 
-    python benchmarks/overlap_contention.py                 # the recipe's defaults (LIAM's collection policy)
-    python benchmarks/overlap_contention.py method=none
+    python benchmarks/overlap_contention.py
+    python benchmarks/overlap_contention.py num_envs=64
 
-One default batch collected (median of ``--repeats``) alone, then beside a loop of float32 matrix products
-(1280 x 512 x 512, about LIAM's update's sizes) run first in a thread of this process, then in a second process
-pinned to another core. A product releases the GIL while it runs, so the thread's Python holds it for
-microseconds per product; what the thread still costs the collection is every small torch op of the collection
-handing the GIL over and back. This is why LIAM's update runs in a second process
-(``torchrl_p2r/methods/liam_process.py``) and not in a thread. Extra arguments are recipe options (key=value).
+One default batch of LIAM's collection (median of ``--repeats``) timed alone, then beside LIAM's update running
+over and over on a collected batch (``liam_update``, the authors' schedule: 10 chunks of 5 steps, an Adam step
+each), first in a thread of this process, then in a second process; the collection is pinned to one core and the
+update to the other either way. Also beside a thread of plain float32 matrix products (1280 x 512 x 512), which
+hold the GIL for microseconds each. The update's ~1,000 small ops per chunk each take and give back the GIL, and
+the collection's own small ops wait for it: that is why LIAM's update runs in a second process
+(``torchrl_p2r/methods/liam_process.py``). Extra arguments are recipe options (key=value).
 """
 from __future__ import annotations
 
@@ -27,25 +28,34 @@ import torch
 from torchrl_p2r.config import compose, for_method
 from torchrl_p2r.experiment import build_experiment
 from torchrl_p2r.methods import METHODS
+from torchrl_p2r.objectives.liam import liam_update
 
-PRODUCTS = ("import torch\ntorch.set_num_threads(1)\na, b = torch.randn(1280, 512), torch.randn(512, 512)\n"
-            "while True:\n    a @ b\n")
+CHILD = """
+import os, sys, torch
+from torchrl_p2r.objectives.liam import liam_update
+os.sched_setaffinity(0, {{{core}}})
+torch.set_num_threads(1)
+build, batch = torch.load({path!r}, weights_only=False)
+loss, optimizer = build()
+print("ready", flush=True)
+while True:
+    liam_update(loss, optimizer, batch)
+"""
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=7)
     args, overrides = parser.parse_known_args()
-    method = next((o.split("=", 1)[1] for o in overrides if o.startswith("method=")), "liam")
-    cfg = compose([f"method={method}", *for_method([o for o in overrides if not o.startswith("method=")], method, METHODS)])
+    cfg = compose(["method=liam", *for_method(overrides, "liam", METHODS)])
     torch.set_num_threads(cfg.threads)
     cores = sorted(os.sched_getaffinity(0))
     if len(cores) < 2:
         raise SystemExit(f"needs two cores, this process may use {cores}")
-    os.sched_setaffinity(0, {cores[0]})
+    os.sched_setaffinity(0, {cores[0]})  # this thread (and the threads it starts, unless they move)
     exp = build_experiment(cfg, Path(tempfile.mkdtemp(prefix="p2r-contention-")))
-    collector = exp._make_collector(cfg.num_envs * cfg.steps_per_batch * (3 * args.repeats + 2))
-    next(collector)  # warm-up
+    collector = exp._make_collector(cfg.num_envs * cfg.steps_per_batch * (4 * args.repeats + 2))
+    batch = next(collector).reshape(cfg.num_envs, -1)
 
     def collect() -> float:
         times = []
@@ -55,30 +65,54 @@ def main() -> None:
             times.append(time.perf_counter() - start)
         return statistics.median(times)
 
-    rows = {"alone": collect()}
-    stop = threading.Event()
+    def beside_thread(work) -> float:
+        stop = threading.Event()
+
+        def loop():
+            os.sched_setaffinity(0, {cores[1]})  # this thread only (Linux): the other core
+            state = work()
+            while not stop.is_set():
+                state()
+
+        thread = threading.Thread(target=loop)
+        thread.start()
+        time.sleep(0.5)
+        try:
+            return collect()
+        finally:
+            stop.set()
+            thread.join()
+
+    def update():
+        loss, optimizer = exp.method.build()
+        return lambda: liam_update(loss, optimizer, batch)
 
     def products():
         a, b = torch.randn(1280, 512), torch.randn(512, 512)
-        while not stop.is_set():
-            a @ b
+        return lambda: a @ b
 
-    thread = threading.Thread(target=products)
-    thread.start()
-    rows["beside a thread of matrix products"] = collect()
-    stop.set()
-    thread.join()
-    other = subprocess.Popen(["taskset", "-c", str(cores[1]), sys.executable, "-c", PRODUCTS])
-    time.sleep(2.0)  # its imports
+    start = time.perf_counter()
+    update()()
+    update_s = time.perf_counter() - start
+    rows = {"alone": collect(),
+            "beside LIAM's update in a thread": beside_thread(update),
+            "beside matrix products in a thread": beside_thread(products)}
+    path = Path(tempfile.mkdtemp(prefix="p2r-contention-")) / "work.pt"
+    torch.save((exp.method.build, batch), path)
+    child = subprocess.Popen([sys.executable, "-c", CHILD.format(core=cores[1], path=str(path))], stdout=subprocess.PIPE,
+                             text=True)
     try:
-        rows["beside a process of the same products (other core)"] = collect()
+        child.stdout.readline()
+        time.sleep(0.5)
+        rows["beside LIAM's update in a second process"] = collect()
     finally:
-        other.kill()
-        other.wait()
+        child.kill()
+        child.wait()
     collector.shutdown()
-    print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; collection pinned to core {cores[0]}; "
-          f"method {method}, {cfg.num_envs} envs x {cfg.steps_per_batch} steps; median of {args.repeats}")
-    print("\n| collection of one batch | s | vs alone |\n|---|---|---|")
+    print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; collection on core {cores[0]}, the work "
+          f"beside it on core {cores[1]}; {cfg.num_envs} envs x {cfg.steps_per_batch} steps; median of {args.repeats}; "
+          f"one LIAM update alone {update_s:.3f} s")
+    print("\n| LIAM's collection of one batch | s | vs alone |\n|---|---|---|")
     for name, seconds in rows.items():
         print(f"| {name} | {seconds:.3f} | {seconds / rows['alone']:.2f}x |")
 

@@ -71,10 +71,16 @@ class StepStream(TensorDictModuleBase):
             if (self.buffer is None or tuple(self.buffer.shape) != shape
                     or set(self.buffer.keys(True, True)) != set(template.keys(True, True))):
                 self.buffer = template.expand(*shape).clone().share_memory_()
-                self.leaves = [(key, self.buffer.get(key)) for key in self.buffer.keys(True, True)]
+                groups: dict[tuple, list] = {}  # leaves by parent: one nested lookup per parent and step
+                for key in self.buffer.keys(True, True):
+                    key = key if isinstance(key, tuple) else (key,)
+                    groups.setdefault(key[:-1], []).append((key[-1], self.buffer.get(key)))
+                self.groups = list(groups.items())
             self.consumer.open(self.buffer)
-        for key, leaf in self.leaves:  # leaf by leaf: a TensorDict select and indexed write cost 3x more per step
-            leaf.select(time_dim, self.done).copy_(tensordict.get(key))
+        for parent, leaves in self.groups:  # leaf by leaf: a TensorDict select and indexed write cost 3x more per step
+            source = tensordict.get(parent) if parent else tensordict
+            for name, leaf in leaves:
+                leaf.select(time_dim, self.done).copy_(source.get(name))
         self.done += 1
         if self.done % self.chunk_steps == 0 or self.done == self.steps:
             self.consumer.chunk(self.done - 1 - (self.done - 1) % self.chunk_steps, self.done)

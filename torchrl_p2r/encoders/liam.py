@@ -364,7 +364,6 @@ class LIAMOnlineEncoder(TensorDictModuleBase):
         n = E.numel()
         obs = self._agent_obs(tensordict, len(E)).reshape(n * A, -1)
         is_init = self._read(tensordict, self.is_init_key, "the episode starts (add torchrl.envs.InitTracker)")
-        reset = is_init.reshape(n, -1).any(-1).repeat_interleave(A)  # [n·A]
         h = tensordict.get(self.hidden_key, None)
         c = tensordict.get(self.cell_key, None)
         prev = tensordict.get(self.prev_action_key, None)
@@ -372,7 +371,8 @@ class LIAMOnlineEncoder(TensorDictModuleBase):
         h = torch.zeros(n * A, H, device=obs.device) if h is None else h.reshape(n * A, H)
         c = torch.zeros(n * A, H, device=obs.device) if c is None else c.reshape(n * A, H)
         prev = torch.full((n * A,), -1, dtype=torch.long, device=obs.device) if prev is None else prev.reshape(n * A)
-        if reset.any():  # most steps start no episode
+        if is_init.any():  # most steps start no episode
+            reset = is_init.reshape(n, -1).any(-1).repeat_interleave(A)  # [n·A]
             keep = (~reset).unsqueeze(-1)
             h, c = torch.where(keep, h, 0.0), torch.where(keep, c, 0.0)
             prev = torch.where(reset, -1, prev)

@@ -1,8 +1,9 @@
 """LIAM's update in a second process, fed chunk by chunk while its batch is collected (a ``StepStream`` consumer).
 
-Why a process: a thread beside the collection shares the GIL with it, and every one of the collection's small
-torch ops then hands the GIL over (measured here: a GIL-free matmul loop in a thread slows the collection
-1.7x, the same loop in another process 1.04x; benchmarks/pipeline_profile.py gives the loop's times).
+Why a process: a thread beside the collection shares the GIL with it, and the update's ~1,000 small ops per chunk
+each take it and give it back while the collection's own small ops wait for it (``python
+benchmarks/overlap_contention.py``, this 2-core VM: LIAM's collection of a default batch 0.186 s alone, 0.239 s
+beside the update in a thread on the other core, 0.175 s beside it in a second process).
 
 What it computes is the sequential loop's update, bit for bit: the child runs ``liam_chunk_step`` on the buffer's
 chunks in order, on the parent's own weights and Adam moments, which live in shared memory (the first update is
