@@ -139,3 +139,15 @@ def test_the_update_process_ends_when_its_run_is_killed(tmp_path):
         assert _ended(child), f"LIAM's update process {child} outlived its killed run"
     finally:
         run.kill()
+
+
+@pytest.mark.parametrize("overrides, method, streamed", [
+    ([], "liam", True),
+    (["overlap_representation=false"], "liam", False),  # the sequential loop: the update after PPO, in this thread
+    (["collector.workers=2"], "liam", False),  # the policy runs in the workers: the update waits for the batch
+    (["liam.bptt_steps=null"], "liam", False),  # one chunk is the whole batch: nothing to begin early
+    ([], "p2r", False),  # a table method learns from its buffer
+])
+def test_which_runs_stream_their_update(tmp_path, overrides, method, streamed):
+    exp = toy_experiment(toy_config(*overrides, method=method), tmp_path)
+    assert (exp.step_stream() is not None) == streamed

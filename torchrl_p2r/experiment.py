@@ -181,10 +181,12 @@ class Experiment:
         return self.population.collection_policy(conditioning, before, after, [stream] if stream is not None else [])
 
     def step_stream(self):
-        """The method's step stream when its update runs beside the loop (``overlap_representation``) and the
-        policy runs in this process (no collector workers); else None."""
+        """The method's step stream when its update runs beside the loop (``overlap_representation``), the policy runs
+        in this process (no collector workers) and on the CPU (the stream's buffer is host shared memory; on a GPU
+        the update is no longer the cost it is on a CPU core); else None."""
         cfg = self.cfg
-        if not option(cfg, "overlap_representation", False) or cfg.collector.workers > 1:
+        if (not option(cfg, "overlap_representation", False) or cfg.collector.workers > 1
+                or torch.device(cfg.device).type != "cpu"):
             return None
         return self.method.step_stream()
 
