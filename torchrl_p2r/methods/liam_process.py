@@ -141,6 +141,7 @@ class LIAMUpdateProcess:
             if self.process.is_alive():
                 self.process.kill()
             self.process = self.conn = self.buffer = self.adopted = None
+        self.sent, self.copied = 0, False  # a new child starts from the parent's state
 
     # ----- the update -----------------------------------------------------------------------------------
     def results(self) -> list[dict | None]:
