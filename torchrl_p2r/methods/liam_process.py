@@ -160,7 +160,10 @@ class LIAMUpdateProcess:
         try:
             self.conn.send(message)
         except (BrokenPipeError, OSError) as err:
-            raise RuntimeError(f"LIAM's update process ({self._who()}) is gone: {err}") from None
+            raise RuntimeError(f"LIAM's update process ({self._who()}) is gone: {err}. If it ended at start, the script "
+                               "that runs the loop needs its main code under `if __name__ == \"__main__\":` (the "
+                               "process is spawned, and spawning re-imports that script); overlap_representation=false "
+                               "runs LIAM's update in this process instead") from None
 
     def _receive(self, kind: str):
         try:
