@@ -41,11 +41,11 @@ def test_streamed_chunks_equal_the_collected_batch_and_unexpected_calls_pass_thr
     stream = StepStream(["is_init", ("agents", "observation"), ("agents", "action"), ("agents", "liam_h")], 6, recorder)
     collector = exp._make_collector(2 * exp.frames_per_batch, stream)  # its spec probe calls the policy: not expected
     assert recorder.opened == 0 and not stream.complete
-    for _ in range(2):
+    for batches in (1, 2):
         recorder.chunks = []
         stream.expect(20)
         batch = next(collector).reshape(8, 20)
-        assert stream.complete and recorder.opened in (1, 2)
+        assert stream.complete and recorder.opened == batches  # opened once per batch, at its first step
         assert [(a, b) for a, b, _ in recorder.chunks] == [(0, 6), (6, 12), (12, 18), (18, 20)]  # the last one short
         for start, stop, chunk in recorder.chunks:
             for key in chunk.keys(True, True):

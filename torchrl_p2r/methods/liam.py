@@ -20,8 +20,8 @@ from torchrl.envs import InitTracker
 
 from torchrl_p2r.encoders.liam import LIAMEncoder, LIAMOnlineEncoder
 from torchrl_p2r.methods.base import MethodContext, RepresentationMethod
-from torchrl_p2r.metrics import cluster_ratio
 from torchrl_p2r.methods.liam_process import LIAMUpdateProcess
+from torchrl_p2r.metrics import cluster_ratio
 from torchrl_p2r.objectives.liam import LIAMLoss, liam_update
 from torchrl_p2r.population import PARTNER_EMBEDDING, POLICY_ID
 from torchrl_p2r.step_stream import StepStream
