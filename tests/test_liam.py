@@ -191,6 +191,10 @@ def test_bad_input_is_named():
     enc = LIAMEncoder(D, K)
     with pytest.raises(ValueError, match=r"prev_action must lie in \[-1, 3\)"):
         enc.step(torch.zeros(2, D), torch.tensor([0, 3]))
+    with pytest.raises(ValueError, match=r"prev_action must lie in \[-1, 3\) \(-1 = none\), got \[-2\]"):
+        enc.step(torch.zeros(2, D), torch.tensor([-2, 0]))
+    with pytest.raises(ValueError, match=r"got \[255\]"):  # no wrap-around to "none" in a narrow dtype
+        enc.step(torch.zeros(2, D), torch.tensor([255, 0], dtype=torch.uint8))
     with pytest.raises(ValueError, match="embedding_dim must be a positive int"):
         LIAMEncoder(D, K, embedding_dim=0)
 

@@ -57,6 +57,40 @@ def test_streamed_chunks_equal_the_collected_batch_and_unexpected_calls_pass_thr
     assert recorder.buffer.is_shared()  # a consumer in another process reads it in place
 
 
+def test_first_step_keys_are_written_at_chunk_starts(tmp_path):
+    exp = toy_experiment(toy_config(method="liam"), tmp_path)
+    recorder = Recorder()
+    state = ("agents", "liam_h")
+    stream = StepStream(["is_init", ("agents", "observation"), state], 6, recorder, first_step_keys=[state])
+    collector = exp._make_collector(exp.frames_per_batch, stream)
+    stream.expect(20)
+    batch = next(collector).reshape(8, 20)
+    for start, stop, chunk in recorder.chunks:
+        assert torch.equal(chunk.get(state)[:, 0], batch.get(state)[:, start]), start
+        for key in ("is_init", ("agents", "observation")):
+            assert torch.equal(chunk.get(key), batch[:, start:stop].get(key)), (start, key)
+    collector.shutdown()
+    with pytest.raises(ValueError, match="first_step_keys must be among its keys"):
+        StepStream(["is_init"], 5, Recorder(), first_step_keys=[state])
+
+
+def test_liam_loss_reads_its_first_step_keys_at_the_first_step_only(tmp_path):
+    """What lets LIAM's stream write them at chunk starts only: the loss of a chunk ignores them elsewhere."""
+    exp = toy_experiment(toy_config("overlap_representation=false", method="liam"), tmp_path)
+    collector = exp._make_collector(exp.frames_per_batch)
+    chunk = next(collector).reshape(8, 20)[:, 3:8]
+    collector.shutdown()
+    loss = exp.method.loss_module
+    changed = chunk.clone()
+    for key in loss.first_step_keys:
+        value = changed.get(key)
+        value[:, 1:] = (value[:, 1:] + 7).to(value.dtype)
+    for key in ("loss_observation", "loss_action"):
+        assert torch.equal(loss.terms(chunk)[key], loss.terms(changed)[key])
+    changed.get(loss.first_step_keys[0])[:, 0] += 1.0  # ... and the first step's state is read
+    assert not torch.equal(loss.terms(chunk)["loss_observation"], loss.terms(changed)["loss_observation"])
+
+
 def test_step_stream_rejects_bad_sizes():
     with pytest.raises(ValueError, match="chunk_steps must be a positive int, got 0"):
         StepStream(["is_init"], 0, Recorder())

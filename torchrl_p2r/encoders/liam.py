@@ -123,13 +123,13 @@ class LIAMEncoder(nn.Module):
                              f"{getattr(prev_action, 'shape', type(prev_action).__name__)}")
         if prev_action.is_floating_point() or prev_action.dtype == torch.bool or prev_action.is_complex():
             raise TypeError(f"LIAMEncoder prev_action must be integer action indices (-1 = none), got dtype {prev_action.dtype}")
-        if prev_action.numel():
-            low, high = torch.aminmax(prev_action)
-            if low < -1 or high >= self.num_actions:
-                bad = prev_action[(prev_action < -1) | (prev_action >= self.num_actions)]
-                raise ValueError(f"LIAMEncoder prev_action must lie in [-1, {self.num_actions}) (-1 = none), "
-                                 f"got {bad.unique().tolist()}")
-        onehot = self.action_rows.to(dtype).index_select(0, (prev_action.reshape(-1) + 1).long())
+        index = prev_action.reshape(-1).long()
+        try:  # index_select checks the bounds (-1 -> row 0 "none", a -> row a + 1): no separate pass over the actions
+            onehot = self.action_rows.to(dtype).index_select(0, index + 1)
+        except IndexError:
+            bad = index[(index < -1) | (index >= self.num_actions)]
+            raise ValueError(f"LIAMEncoder prev_action must lie in [-1, {self.num_actions}) (-1 = none), "
+                             f"got {bad.unique().tolist()}") from None
         return torch.cat([obs, onehot.view(*lead, self.num_actions)], -1)
 
     def head(self, h: torch.Tensor) -> torch.Tensor:

@@ -83,7 +83,7 @@ class LIAMMethod(RepresentationMethod):
             self.process = LIAMUpdateProcess(self.loss_module, self.optimizer, self.build, self.options.max_grad_norm)
             keys = self.loss_module.tensor_keys  # what the loss reads of a chunk; the mask is the collector's, absent here
             stored = [key for key in self.loss_module.in_keys if key != keys.mask]
-            self.stream = StepStream(stored, self.options.bptt_steps, self.process)
+            self.stream = StepStream(stored, self.options.bptt_steps, self.process, self.loss_module.first_step_keys)
         return self.stream
 
     def update(self, batch: TensorDictBase, iteration: int, frames: int):

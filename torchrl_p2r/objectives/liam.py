@@ -160,6 +160,12 @@ class LIAMLoss(LossModule):
         k = self.tensor_keys
         return [k.observation, k.action, k.is_init, k.learner, k.mask, k.hidden, k.cell, k.prev_action]
 
+    @property
+    def first_step_keys(self) -> list[NestedKey]:
+        """The keys read only at a sequence's first step: the state it starts from."""
+        k = self.tensor_keys
+        return [k.hidden, k.cell, k.prev_action]
+
     def decoders(self) -> list[nn.Module]:
         return [self.observation_decoder, self.action_decoder]
 
