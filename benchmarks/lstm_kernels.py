@@ -9,7 +9,8 @@ Rows (milliseconds, median of ``--repeats``, one intra-op thread):
   ``nn.LSTM`` on the same weights (oneDNN's fused ``mkldnn_rnn_layer`` on CPU; it cannot reset state inside a chunk);
 - the chunk's whole LIAM loss, forward + backward: eager against ``torch.compile`` (inductor; compile time apart);
 - one Adam step over the loss's parameters: PyTorch's CPU default (a loop per tensor) against ``foreach=True``;
-- one collection step of the online encoder (``LIAMEncoder.step``) against its four matrix products alone.
+- one collection step of the online encoder (``LIAMEncoder.step``) against its four matrix products alone, and its
+  LSTM cell against the fused cells PyTorch has (``nn.LSTM`` for one step, ``torch.lstm_cell``).
 
 The sizes default to the recipe's Overcooked defaults: 128 envs x 2 slots = 256 rows, 5-step chunks
 (``liam.bptt_steps``), observation 96 + 6 actions, LSTM 128, z 20, decoders 128.
@@ -107,6 +108,19 @@ def main() -> None:
             encoder.embedding(encoder.fc1(h0))
 
         rows.append(("online step: its four matrix products alone", median_ms(products, args.repeats), ""))
+        x0 = encoder.features(obs0, prev0, 1)
+        ours = encoder._cell(encoder._input_gates(x0), h0, c0)
+        cell_args = (w_ih, w_hh, encoder.lstm.bias_ih_l0, encoder.lstm.bias_hh_l0)
+        fused = {"online LSTM cell: nn.LSTM, one step (oneDNN)": lambda: encoder.lstm(x0[None], (h0[None], c0[None])),
+                 "online LSTM cell: torch.lstm_cell": lambda: torch.lstm_cell(x0, (h0, c0), *cell_args)}
+        rows.append(("online LSTM cell: the package's (input gates + cell)",
+                     median_ms(lambda: encoder._cell(encoder._input_gates(x0), h0, c0), args.repeats), ""))
+        for name, fn in fused.items():
+            out = fn()
+            h = out[1][0][0] if isinstance(out[1], tuple) else out[0]
+            diff = (h - ours[0]).abs().max().item()
+            same = "bit-identical" if torch.equal(h, ours[0]) else f"not bit-identical: max abs diff of h {diff:.1e}"
+            rows.append((name, median_ms(fn, args.repeats), same))
 
     print(f"LIAM's LSTM kernels, {R} rows x {T} steps, observation {D} + {K} actions, LSTM {encoder.hidden}, "
           f"z {encoder.embedding_dim}; 1 thread, median of {args.repeats}\n")

@@ -12,11 +12,13 @@ median iteration is a PPO iteration; its ``mean`` column spreads the updates ove
 is the mean cost of one update (train minus PPO on the iterations that had one).
 
 Part 2, for the first method: the components of one iteration measured apart (median of ``--repeats``): the
-env stepped with random actions, the collection policy on the env's outputs, a full collector batch (overhead
-= collector - env - policy), GAE, the PPO epochs, and one representation update on that batch alone (made due for
-a table method); the total puts that update beside PPO's epochs when ``overlap_representation`` is on (its time
-beyond PPO's is what it adds), beside the collection and PPO for a method whose update is streamed to a second
-process while its batch is collected (LIAM), after PPO otherwise. Extra arguments are recipe options (key=value).
+env stepped with random actions, the collection policy on the env's outputs, a full collector batch as the loop
+collects it (with the method's step stream, if any; overhead = collector - env - policy), and inside that batch
+the mean time of each module of the collection policy and of the env step where the collector runs them, GAE,
+the PPO epochs, and one representation update on that batch alone (made due for a table method); the total puts
+that update beside PPO's epochs when ``overlap_representation`` is on (its time beyond PPO's is what it adds),
+beside the collection and PPO for a method whose update is streamed to a second process while its batch is
+collected (LIAM), after PPO otherwise. Extra arguments are recipe options (key=value).
 """
 from __future__ import annotations
 
@@ -92,18 +94,59 @@ def components(method: str, repeats: int, overrides: list[str], profile_ops: int
             for _ in range(steps):
                 policy(obs.clone(False))
 
-    collector = exp._make_collector(cfg.frames)
-    next(collector)  # warm-up
+    stream = exp.step_stream()  # the loop's collection: with the method's step stream, if it has one
+    collector = exp._make_collector(cfg.frames, stream)
     held = {}
 
     def collect():
+        if stream is not None:
+            stream.expect(steps)
         held["batch"] = next(collector).reshape(cfg.num_envs, -1)
+
+    def take_stream():  # the streamed update's results are taken by the method's update, untimed here
+        if stream is not None:
+            exp.method.update(held["batch"].copy(), 1, 0)
+
+    collect()  # warm-up
+    take_stream()
+    # each module of the collection policy and the env step, timed where the collector runs them
+    spent: dict[str, float] = {}
+
+    def clocked(name, fn):
+        def run(*args, **kwargs):
+            start = time.perf_counter()
+            out = fn(*args, **kwargs)
+            spent[name] = spent.get(name, 0.0) + time.perf_counter() - start
+            return out
+        return run
+
+    for module in collector.policy.module:
+        module.forward = clocked(f"  inside: {type(module).__name__}", module.forward)
+    env_step = collector.env.step_and_maybe_reset
+    collector.env.step_and_maybe_reset = clocked("  inside: env step_and_maybe_reset", env_step)
+
+    def collect_and_take():
+        collect()
+        start = time.perf_counter()
+        take_stream()
+        return time.perf_counter() - start
 
     rows = {"env step (random actions)": timed(env_only, repeats),
             "policy network (collection forward)": timed(policy_only, repeats)}
-    rows["collector, total"] = timed(collect, repeats)
+    totals, untimed = [], 0.0
+    spent.clear()
+    for _ in range(repeats):
+        start = time.perf_counter()
+        untimed_now = collect_and_take()
+        totals.append(time.perf_counter() - start - untimed_now)
+        untimed += untimed_now
+    rows["collector, total"] = statistics.median(totals)
     rows["collector overhead (total - env - policy)"] = (
         rows["collector, total"] - rows["env step (random actions)"] - rows["policy network (collection forward)"])
+    inside = {name: seconds / repeats for name, seconds in spent.items()}
+    own = statistics.fmean(totals) - sum(inside.values())
+    inside["  inside: the collector's own work (mean total - the above)"] = own
+    rows.update(inside)
     batch = held["batch"]
     exp.iteration = 1
     exp._prepare(batch, 0)
@@ -125,6 +168,8 @@ def components(method: str, repeats: int, overrides: list[str], profile_ops: int
                 update_now()
             print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=profile_ops))
     collector.shutdown()
+    if stream is not None:
+        stream.close()
     main_thread = rows["collector, total"] + rows[gae] + rows[epochs]
     if exp.step_stream() is not None:  # the update runs in its own process, beside the collection and PPO
         rows[TOTAL] = max(main_thread, update)
