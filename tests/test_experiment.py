@@ -51,6 +51,20 @@ def rows(run_dir, name):
     return read_scalar(Path(run_dir) / "logs", name)
 
 
+def test_each_collected_batch_is_its_own_memory(tmp_path):
+    """The in-process collector hands each batch over without a clone; a batch kept past the next is unchanged."""
+    exp = toy_experiment(toy_config(method="liam"), tmp_path)
+    collector = exp._make_collector(2 * exp.frames_per_batch)
+    first = next(collector)
+    kept = first.clone()
+    second = next(collector)
+    collector.shutdown()
+    for key in kept.keys(True, True):
+        assert torch.equal(first.get(key), kept.get(key)), key
+        assert first.get(key).data_ptr() != second.get(key).data_ptr(), key
+    assert not torch.equal(first.get(("agents", "observation")), second.get(("agents", "observation")))
+
+
 @pytest.mark.parametrize("method", METHODS)
 def test_runs_end_to_end_and_writes_results(tmp_path, method):
     summary = toy_experiment(toy_config(method=method), tmp_path).run()

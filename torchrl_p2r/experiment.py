@@ -202,7 +202,10 @@ class Experiment:
             auto_register_policy_transforms=False,
         )
         if cfg.collector.workers <= 1:
-            collector = Collector(self.make_env(self.envs_per_worker, seed), policy, **kwargs)
+            # each batch stacked into fresh memory and handed over as it is (no buffer reused across batches, so
+            # nothing to clone): one copy of the batch instead of a stack into the reused buffer and a clone of it
+            collector = Collector(self.make_env(self.envs_per_worker, seed), policy, use_buffers=False,
+                                  return_same_td=True, **kwargs)
             if self.resumed_collector is not None:
                 restore_collector(collector, self.resumed_collector)
                 torch.set_rng_state(self.resumed_rng)  # building the collector may have drawn from it
