@@ -48,6 +48,13 @@ MATMUL_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}  # model.
 CRPB_POLICIES = 5  # the paper's protocol: test episodes of 5 randomly chosen agents
 
 
+def in_process_collector(env, policy, **kwargs) -> Collector:
+    """TorchRL's in-process collector, each batch stacked into fresh memory and handed over as it is
+    (``use_buffers=False, return_same_td=True``): one copy of the batch fewer than a stack into a reused buffer and
+    a clone of it, and still no batch aliasing another."""
+    return Collector(env, policy, use_buffers=False, return_same_td=True, **kwargs)
+
+
 def check_finite(value: torch.Tensor, what: str, iteration: int) -> None:
     # a NaN/inf anywhere makes the sum non-finite: one reduction (~30x cheaper than isfinite().all() on a batch),
     # and the count only when it is (a sum can also overflow on finite values: then nothing is raised)
@@ -202,10 +209,7 @@ class Experiment:
             auto_register_policy_transforms=False,
         )
         if cfg.collector.workers <= 1:
-            # each batch stacked into fresh memory and handed over as it is (no buffer reused across batches, so
-            # nothing to clone): one copy of the batch instead of a stack into the reused buffer and a clone of it
-            collector = Collector(self.make_env(self.envs_per_worker, seed), policy, use_buffers=False,
-                                  return_same_td=True, **kwargs)
+            collector = in_process_collector(self.make_env(self.envs_per_worker, seed), policy, **kwargs)
             if self.resumed_collector is not None:
                 restore_collector(collector, self.resumed_collector)
                 torch.set_rng_state(self.resumed_rng)  # building the collector may have drawn from it
@@ -534,7 +538,7 @@ class Experiment:
         num_envs = cfg.population * cfg.eval.episodes_per_policy
         conditioning = self.population.conditioning.resized(num_envs)
         conditioning.repair(random_derangement(cfg.population, self.generator))
-        collector = Collector(
+        collector = in_process_collector(
             self.make_env(num_envs, cfg.seed + 999_983),
             self.population.collection_policy(conditioning, *self.method.collection_modules()),
             frames_per_batch=num_envs * task.horizon,
