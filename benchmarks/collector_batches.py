@@ -5,7 +5,7 @@
 
 - TorchRL's default: each step stacked into a buffer the collector reuses for every batch, then a clone of it
   handed over (so that a kept batch is not overwritten by the next);
-- the loop's (``Experiment._make_collector``): ``use_buffers=False, return_same_td=True``, each batch stacked into
+- the loop's (``experiment.in_process_collector``): ``use_buffers=False, return_same_td=True``, each batch stacked into
   fresh memory and handed over as it is: one copy of the batch fewer, and still no batch aliasing another.
 
 Median milliseconds per batch over ``--batches``, the two collectors alternating batch by batch on the same policy
@@ -24,11 +24,11 @@ import torch
 from torchrl.collectors import Collector
 
 from torchrl_p2r.config import compose, for_method
-from torchrl_p2r.experiment import build_experiment
+from torchrl_p2r.experiment import build_experiment, in_process_collector
 from torchrl_p2r.methods import METHODS
 
-WAYS = {"TorchRL's default: reused buffer + clone": {},
-        "fresh stack, handed over (the loop's)": {"use_buffers": False, "return_same_td": True}}
+WAYS = {"TorchRL's default: reused buffer + clone": Collector,
+        "fresh stack, handed over (the loop's)": in_process_collector}
 
 
 def main() -> None:
@@ -46,8 +46,8 @@ def main() -> None:
         exp = build_experiment(cfg, Path(tempfile.mkdtemp(prefix="p2r-collector-")))
         common = dict(frames_per_batch=exp.frames_per_batch, total_frames=cfg.frames, device="cpu",
                       storing_device="cpu", auto_register_policy_transforms=False)
-        collectors = {name: Collector(exp.make_env(cfg.num_envs, cfg.seed), exp.collection_policy(), **kw, **common)
-                      for name, kw in WAYS.items()}
+        collectors = {name: make(exp.make_env(cfg.num_envs, cfg.seed), exp.collection_policy(), **common)
+                      for name, make in WAYS.items()}
         batches = {name: iter(c) for name, c in collectors.items()}
         times: dict[str, list[float]] = {name: [] for name in WAYS}
         for i in range(args.batches + 2):
