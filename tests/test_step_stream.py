@@ -185,3 +185,22 @@ def test_the_update_process_ends_when_its_run_is_killed(tmp_path):
 def test_which_runs_stream_their_update(tmp_path, overrides, method, streamed):
     exp = toy_experiment(toy_config(*overrides, method=method), tmp_path)
     assert (exp.step_stream() is not None) == streamed
+
+
+def test_an_update_process_that_cannot_start_raises_and_the_stream_still_closes(tmp_path, monkeypatch):
+    # e.g. a script without a __main__ guard: the spawned child re-imports it and its own start fails
+    import multiprocessing.context
+
+    def refuse(self):
+        raise RuntimeError("cannot start a process here")
+
+    monkeypatch.setattr(multiprocessing.context.SpawnProcess, "start", refuse)
+    exp = toy_experiment(toy_config("frames=320", method="liam"), tmp_path)
+    stream = exp.step_stream()
+    collector = exp._make_collector(exp.frames_per_batch, stream)
+    stream.expect(20)
+    with pytest.raises(RuntimeError, match="cannot start a process here"):
+        next(collector)
+    collector.shutdown()
+    stream.close()  # nothing was started: nothing to join (it used to fail on the unstarted process)
+    assert exp.method.process.process is None and exp.method.process.conn is None

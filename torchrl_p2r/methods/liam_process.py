@@ -114,11 +114,17 @@ class LIAMUpdateProcess:
                                "taken (its collection stopped?); a new batch cannot start from that state")
         if self.process is None:
             context = torch.multiprocessing.get_context("spawn")
-            self.conn, child = context.Pipe()
-            self.process = context.Process(target=_serve, name="liam-update", daemon=True,
-                                           args=(child, self.build, self.max_grad_norm, torch.get_num_threads()))
-            self.process.start()
-            child.close()
+            conn, child = context.Pipe()
+            process = context.Process(target=_serve, name="liam-update", daemon=True,
+                                      args=(child, self.build, self.max_grad_norm, torch.get_num_threads()))
+            try:
+                process.start()
+            except BaseException:  # held only once started: a failed start leaves nothing for close() to join
+                conn.close()
+                raise
+            finally:
+                child.close()
+            self.process, self.conn = process, conn
         if not self._adopted():  # a new child, or the parent's state was replaced (a load)
             if all(self.optimizer.state.get(p) for p in self.loss.parameters()):
                 self._share()
