@@ -3,11 +3,13 @@
     python benchmarks/pipeline_profile.py                         # the recipe's defaults, every registered method
     python benchmarks/pipeline_profile.py --methods none p2r --iterations 8 num_envs=256
     python benchmarks/pipeline_profile.py --methods liam none --profile-update 20   # LIAM's update, op by op
+    python benchmarks/pipeline_profile.py --methods none liam --rounds 7 --no-components  # the ratio's spread
 
 Part 1, per method (side by side, one run): the recipe's loop itself for ``--iterations`` iterations at the
 given options; per iteration, collection and training wall time (``time/collect_s``, ``time/train_s`` from the
 run's logs), the first iteration left out (compilation, warm-up). The ratio column is the median iteration
-time over ``none``'s. A table-route method updates its representation only every so many frames, so its
+time over ``none``'s; with ``--rounds N``, every method's loop runs N times, in reversed order every other round,
+and the ratio is the median of the N rounds' ratios (each listed). A table-route method updates its representation only every so many frames, so its
 median iteration is a PPO iteration; its ``mean`` column spreads the updates over the window and ``repr s``
 is the mean cost of one update (train minus PPO on the iterations that had one).
 
@@ -50,25 +52,42 @@ def timed(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
-def method_rows(methods: list[str], iterations: int, overrides: list[str]) -> list[dict]:
+def run_loop(method: str, iterations: int, overrides: list[str]) -> dict:
+    """The recipe's loop for ``iterations`` (+ a warm-up one) iterations; its per-iteration times from its logs."""
+    cfg = compose([f"method={method}", *for_method(overrides, method, METHODS)])
+    cfg.frames = cfg.num_envs * cfg.steps_per_batch * (iterations + 1)
+    cfg.eval.episodes_per_policy = 2  # the end's test episodes are not what is timed here
+    run_dir = Path(tempfile.mkdtemp(prefix=f"p2r-profile-{method}-"))
+    build_experiment(cfg, run_dir).run()
+    log = run_dir / "logs"
+    collect = [v for _, v in read_scalar(log, "time/collect_s")][1:]
+    train = [v for _, v in read_scalar(log, "time/train_s")][1:]
+    ppo = [v for _, v in read_scalar(log, "time/ppo_s")][1:]
+    return {"collect": collect, "train": train, "ppo": ppo, "frames": cfg.num_envs * cfg.steps_per_batch}
+
+
+def method_rows(methods: list[str], iterations: int, overrides: list[str], rounds: int = 1) -> list[dict]:
+    """Each method's loop, ``rounds`` times, the order reversed every other round (this VM drifts within minutes):
+    the iterations of all rounds pooled, and each round's ratio to ``none``'s median iteration in that round."""
+    runs: dict[str, list[dict]] = {m: [] for m in methods}
+    for r in range(rounds):
+        for method in (methods if r % 2 == 0 else methods[::-1]):
+            runs[method].append(run_loop(method, iterations, overrides))
+    reference = "none" if "none" in methods else methods[0]
+    round_median = lambda run: statistics.median(c + t for c, t in zip(run["collect"], run["train"]))  # noqa: E731
     rows = []
     for method in methods:
-        cfg = compose([f"method={method}", *for_method(overrides, method, METHODS)])
-        cfg.frames = cfg.num_envs * cfg.steps_per_batch * (iterations + 1)
-        cfg.eval.episodes_per_policy = 2  # the end's test episodes are not what is timed here
-        run_dir = Path(tempfile.mkdtemp(prefix=f"p2r-profile-{method}-"))
-        build_experiment(cfg, run_dir).run()
-        log = run_dir / "logs"
-        collect = [v for _, v in read_scalar(log, "time/collect_s")][1:]
-        train = [v for _, v in read_scalar(log, "time/train_s")][1:]
-        ppo = [v for _, v in read_scalar(log, "time/ppo_s")][1:]
+        collect = [v for run in runs[method] for v in run["collect"]]
+        train = [v for run in runs[method] for v in run["train"]]
+        ppo = [v for run in runs[method] for v in run["ppo"]]
         total = [c + t for c, t in zip(collect, train)]
         extra = [t - p for t, p in zip(train, ppo)]
         updates = [e for e in extra if e > 0.02]  # iterations with a representation update
+        ratios = [round_median(a) / round_median(b) for a, b in zip(runs[method], runs[reference])]
         rows.append({"method": method, "collect": statistics.median(collect), "train": statistics.median(train),
                      "median": statistics.median(total), "mean": statistics.fmean(total),
                      "repr": statistics.fmean(updates) if updates else 0.0, "updates": len(updates),
-                     "frames_per_s": cfg.num_envs * cfg.steps_per_batch / statistics.median(total)})
+                     "frames_per_s": runs[method][0]["frames"] / statistics.median(total), "ratios": ratios})
     return rows
 
 
@@ -185,6 +204,9 @@ def main() -> None:
     parser.add_argument("--methods", nargs="+", default=["none", *[m for m in METHODS if m != "none"]],
                         choices=list(METHODS))
     parser.add_argument("--iterations", type=int, default=6, help="timed iterations per method (after a warm-up one)")
+    parser.add_argument("--rounds", type=int, default=1,
+                        help="runs of every method's loop, the order reversed every other round; the ratio column "
+                             "is then the median of the rounds' ratios, each round's listed")
     parser.add_argument("--repeats", type=int, default=3, help="repeats of each component in part 2")
     parser.add_argument("--no-components", action="store_true", help="skip part 2")
     parser.add_argument("--profile-update", type=int, default=0, metavar="N",
@@ -195,14 +217,16 @@ def main() -> None:
     print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; torch threads {cfg.threads}; "
           f"{cfg.env} {cfg.get('layout', '')}, population {cfg.population}, {cfg.num_envs} envs x "
           f"{cfg.steps_per_batch} steps = {frames} frames per iteration; options: {' '.join(overrides) or 'defaults'}")
-    rows = method_rows(args.methods, args.iterations, overrides)
-    base = next((r["median"] for r in rows if r["method"] == "none"), rows[0]["median"])
+    rows = method_rows(args.methods, args.iterations, overrides, args.rounds)
+    spread = args.rounds > 1
     print(f"\n| method | collect s | train s | iteration s (median) | iteration s (mean) | repr s per update "
-          f"(updates) | frames/s | vs none |")
-    print("|---|---|---|---|---|---|---|---|")
+          f"(updates) | frames/s | vs none{' (median of rounds)' if spread else ''} |{' rounds |' if spread else ''}")
+    print("|---|---|---|---|---|---|---|---|" + ("---|" if spread else ""))
     for r in rows:
+        each = f" {', '.join(f'{x:.2f}' for x in r['ratios'])} |" if spread else ""
         print(f"| {r['method']} | {r['collect']:.2f} | {r['train']:.2f} | {r['median']:.2f} | {r['mean']:.2f} | "
-              f"{r['repr']:.2f} ({r['updates']}) | {r['frames_per_s']:,.0f} | {r['median'] / base:.2f}x |")
+              f"{r['repr']:.2f} ({r['updates']}) | {r['frames_per_s']:,.0f} | {statistics.median(r['ratios']):.2f}x |"
+              + each)
     print(f"load at the end {os.getloadavg()[0]:.1f}")
     if not args.no_components:
         parts = components(args.methods[0], args.repeats, overrides, args.profile_update)
