@@ -9,9 +9,10 @@ Part 1, per method (side by side, one run): the recipe's loop itself for ``--ite
 given options; per iteration, collection and training wall time (``time/collect_s``, ``time/train_s`` from the
 run's logs), the first iteration left out (compilation, warm-up). The ratio column is the median iteration
 time over ``none``'s; with ``--rounds N``, every method's loop runs N times, in reversed order every other round,
-and the ratio is the median of the N rounds' ratios (each listed). A table-route method updates its representation only every so many frames, so its
-median iteration is a PPO iteration; its ``mean`` column spreads the updates over the window and ``repr s``
-is the mean cost of one update (train minus PPO on the iterations that had one).
+and the ratio is the median of the N rounds' ratios (each listed). A table-route method updates its
+representation only every so many frames, so its median iteration is a PPO iteration; its ``mean`` column
+spreads the updates over the window and ``repr s`` is the mean cost of one update (train minus PPO on the
+iterations that had one).
 
 Part 2, for the first method: the components of one iteration measured apart (median of ``--repeats``): the
 env stepped with random actions, the collection policy on the env's outputs, a full collector batch as the loop
@@ -199,12 +200,19 @@ def components(method: str, repeats: int, overrides: list[str], profile_ops: int
     return rows
 
 
+def positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive number of rounds, got {value}")
+    return value
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--methods", nargs="+", default=["none", *[m for m in METHODS if m != "none"]],
                         choices=list(METHODS))
     parser.add_argument("--iterations", type=int, default=6, help="timed iterations per method (after a warm-up one)")
-    parser.add_argument("--rounds", type=int, default=1,
+    parser.add_argument("--rounds", type=positive_int, default=1,
                         help="runs of every method's loop, the order reversed every other round; the ratio column "
                              "is then the median of the rounds' ratios, each round's listed")
     parser.add_argument("--repeats", type=int, default=3, help="repeats of each component in part 2")
