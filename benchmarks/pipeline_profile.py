@@ -14,7 +14,9 @@ representation only every so many frames, so its median iteration is a PPO itera
 spreads the updates over the window and ``repr s`` is the mean cost of one update (train minus PPO on the
 iterations that had one).
 
-Part 2, for the first method: the components of one iteration measured apart (median of ``--repeats``): the
+Part 2, for the first method (and for ``none`` beside it, in the same run, when ``none`` is among the methods
+and not the first: each row's difference is what the method adds): the components of one iteration measured
+apart (median of ``--repeats``): the
 env stepped with random actions, the collection policy on the env's outputs, a full collector batch as the loop
 collects it (with the method's step stream, if any; overhead = collector - env - policy), and inside that batch
 the mean time of each module of the collection policy and of the env step where the collector runs them, GAE,
@@ -237,12 +239,24 @@ def main() -> None:
               + each)
     print(f"load at the end {os.getloadavg()[0]:.1f}")
     if not args.no_components:
-        parts = components(args.methods[0], args.repeats, overrides, args.profile_update)
-        print(f"\ncomponents of one iteration, method {args.methods[0]}, median of {args.repeats}")
+        first = args.methods[0]
+        parts = components(first, args.repeats, overrides, args.profile_update)
+        # none's components right after, in the same run, when it is among the methods: what the first one adds
+        reference = components("none", args.repeats, overrides) if first != "none" and "none" in args.methods else None
+        print(f"\ncomponents of one iteration, method {first}, median of {args.repeats}"
+              + (", beside none's" if reference else ""))
         total = parts[TOTAL]
         for name, seconds in parts.items():
             share = "" if name.startswith(("collector, total", "iteration")) else f"{100 * seconds / total:6.1f}%"
-            print(f"{name:50s} {seconds:8.3f} s {share:>7s}")
+            line = f"{name:50s} {seconds:8.3f} s {share:>7s}"
+            if reference is not None:
+                theirs = reference.get(name)
+                line += (f"   none {theirs:8.3f} s   {first} - none {seconds - theirs:+8.3f} s" if theirs is not None
+                         else "   none        -")
+            print(line)
+        if reference is not None:
+            for name in reference.keys() - parts.keys():
+                print(f"{name:50s}        - {'':>9s}   none {reference[name]:8.3f} s")
     sys.stdout.flush()
 
 
