@@ -4,7 +4,7 @@
     python benchmarks/env_step_costs.py --repeats 15 num_envs=256
 
 Milliseconds for 50 calls of ``step_and_maybe_reset`` with random actions (the time of those calls only), median
-of ``--repeats``; every variant runs once per repeat, in turn, so that this VM's drift spreads over all of them.
+of ``--repeats`` (after a warm-up round); every variant runs once per repeat, in turn, so that this VM's drift spreads over all of them.
 
 Part 1, the wrappers, nothing between steps: the task's env; inside ``TransformedEnv(Compose())``; with
 ``InitTracker``; with ``InitTracker`` and LIAM's state primer (LIAM's env, ``method.env_transforms()``); and that env
@@ -105,11 +105,13 @@ def main() -> None:
         "LIAM's online step on the observations": liam_step,
     }
     times: dict[str, list[float]] = {}
-    for _ in range(args.repeats):
+    for repeat in range(args.repeats + 1):  # the first round warms up (compiled kernels, caches) and is not kept
         for name, (env, presets) in wrappers.items():
             times.setdefault(f"1|{name}", []).append(steps_ms(env, presets=presets))
         for name, fn in neighbours.items():
             times.setdefault(f"2|{name}", []).append(steps_ms(bare, between=fn))
+        if repeat == 0:
+            times.clear()
     print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; torch threads 1; {cfg.env} "
           f"{cfg.get('layout', '')}, {n} envs; ms per {STEPS} env steps, median of {args.repeats}")
     for part, title in (("1", "TorchRL's wrappers, nothing between steps"), ("2", "the task's env, work between steps")):
