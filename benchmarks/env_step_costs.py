@@ -26,7 +26,6 @@ import time
 from pathlib import Path
 
 import torch
-
 from torchrl.envs import Compose, InitTracker, TransformedEnv
 
 from torchrl_p2r.config import compose, for_method
@@ -37,7 +36,7 @@ STEPS = 50
 
 
 def steps_ms(env, between=None, presets=None) -> float:
-    """50 env steps with random actions; ``between()`` runs before each (untimed), ``presets`` is written as the
+    """``STEPS`` env steps with random actions; ``between()`` runs before each (untimed), ``presets`` is written as the
     next state (a TensorDict under "next")."""
     spec = env.full_action_spec[env.action_key]
     td = env.reset()
