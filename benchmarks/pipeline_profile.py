@@ -246,9 +246,10 @@ def main() -> None:
         print(f"\ncomponents of one iteration, method {first}, median of {args.repeats}"
               + (", beside none's" if reference else ""))
         total = parts[TOTAL]
+        width = max(map(len, [*parts, *(reference or {})]))
         for name, seconds in parts.items():
             share = "" if name.startswith(("collector, total", "iteration")) else f"{100 * seconds / total:6.1f}%"
-            line = f"{name:50s} {seconds:8.3f} s {share:>7s}"
+            line = f"{name:{width}s} {seconds:8.3f} s {share:>7s}"
             if reference is not None:
                 theirs = reference.get(name)
                 line += (f"   none {theirs:8.3f} s   {first} - none {seconds - theirs:+8.3f} s" if theirs is not None
@@ -256,7 +257,7 @@ def main() -> None:
             print(line)
         if reference is not None:
             for name in reference.keys() - parts.keys():
-                print(f"{name:50s}        - {'':>9s}   none {reference[name]:8.3f} s")
+                print(f"{name:{width}s}        - {'':>9s}   none {reference[name]:8.3f} s")
     sys.stdout.flush()
 
 
