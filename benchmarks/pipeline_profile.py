@@ -256,7 +256,7 @@ def main() -> None:
                          else "   none        -")
             print(line)
         if reference is not None:
-            for name in reference.keys() - parts.keys():
+            for name in [n for n in reference if n not in parts]:  # in none's order, as printed above
                 print(f"{name:{width}s}        - {'':>9s}   none {reference[name]:8.3f} s")
     sys.stdout.flush()
 

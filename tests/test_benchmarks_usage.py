@@ -1,4 +1,5 @@
 """Every benchmark starts and prints its usage (the benchmarks themselves run outside CI: they are long)."""
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -24,7 +25,6 @@ def test_benchmark_prints_its_usage(name):
 def test_pipeline_profile_puts_a_methods_components_beside_nones_in_one_run():
     """Part 2 of ``pipeline_profile.py``: the first method's components, and none's beside them when none is among
     the methods, with each row's difference (what the method adds); rows only one of them has are marked."""
-    import re
     proc = subprocess.run([sys.executable, "benchmarks/pipeline_profile.py", "--methods", "liam", "none",
                            "--iterations", "1", "--repeats", "1", "num_envs=4"],
                           cwd=ROOT, capture_output=True, text=True, timeout=300)
