@@ -16,6 +16,7 @@ from toy_env import NUM_ACTIONS, ToyCoopEnv  # noqa: E402
 from torchrl_p2r.config import compose, validate_config  # noqa: E402
 from torchrl_p2r.experiment import EpisodeTracker, Experiment  # noqa: E402
 from torchrl_p2r.gae import policy_major_rows  # noqa: E402
+from torchrl_p2r.matmul_precision import cpu_has_bfloat16_units  # noqa: E402
 from torchrl_p2r.objectives.mappo import PopulationMAPPOLoss  # noqa: E402
 from torchrl_p2r.population import CollectionActor, Population, StackedMLP  # noqa: E402
 from torchrl_p2r.tasks import Task  # noqa: E402
@@ -222,7 +223,7 @@ def test_episode_tracker_equals_a_step_by_step_sum():
         assert torch.equal(tracker.running, running)
 
 
-def test_bfloat16_matmuls_are_row_consistent_close_to_float32_and_train_float32_parameters():
+def test_bfloat16_matmuls_are_close_to_float32_and_train_float32_parameters():
     torch.manual_seed(0)
     low = StackedMLP(3, 40, 6, (32, 32), matmul_dtype=torch.bfloat16)
     high = StackedMLP(3, 40, 6, (32, 32))
@@ -231,8 +232,6 @@ def test_bfloat16_matmuls_are_row_consistent_close_to_float32_and_train_float32_
     full = low._layers(x)
     assert full.dtype == torch.float32  # the output layer multiplies in float32
     torch.testing.assert_close(full, high._layers(x), rtol=0.05, atol=0.02)
-    index = torch.tensor([7, 3, 41])
-    assert torch.equal(low._layers(x[:, index]), full[:, index])  # a row's numbers do not depend on the others
     low._layers(x).square().sum().backward()
     assert all(p.grad is not None and p.grad.dtype == torch.float32 for p in low.parameters())
     # a fused Adam step updates the parameters in place (without bumping their version): the next call sees it
@@ -240,6 +239,19 @@ def test_bfloat16_matmuls_are_row_consistent_close_to_float32_and_train_float32_
     torch.optim.Adam(low.parameters(), lr=0.1, fused=True).step()
     with torch.no_grad():
         assert not torch.equal(low._layers(x), before)
+
+
+# Row consistency is a property of the kernels: with bfloat16 units (AVX-512 MKL/oneDNN) a row's numbers do not
+# depend on the call's other rows; on an AVX2 CPU MKL's float32 baddbmm already differs in the last bit for some
+# row counts (odd ones with 6 outputs), and there the experiment multiplies in float32 anyway (matmul_precision.py)
+@pytest.mark.skipif(not cpu_has_bfloat16_units(), reason="needs a CPU with bfloat16 units (AVX512-BF16 / AMX-BF16); "
+                    "without them model.matmul_dtype=bfloat16 resolves to float32 (test_matmul_precision.py)")
+def test_bfloat16_matmuls_are_row_consistent():
+    torch.manual_seed(0)
+    low = StackedMLP(3, 40, 6, (32, 32), matmul_dtype=torch.bfloat16)
+    x = torch.randn(3, 50, 40)
+    index = torch.tensor([7, 3, 41])
+    assert torch.equal(low._layers(x[:, index]), low._layers(x)[:, index])
 
 
 def test_bfloat16_first_epoch_ratio_is_exactly_one():

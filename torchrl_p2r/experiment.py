@@ -33,6 +33,7 @@ from torchrl_p2r.checkpoint import CheckpointStore, check_compatible
 from torchrl_p2r.collector_state import collector_state, restore_collector
 from torchrl_p2r.collector_watch import watched, watched_collector
 from torchrl_p2r.config import choice, validate_config
+from torchrl_p2r.matmul_precision import MATMUL_DTYPES, resolve_matmul_dtype
 from torchrl_p2r.methods import MethodContext, RepresentationMethod, make_method
 from torchrl_p2r.objectives.mappo import PopulationMAPPOLoss
 from torchrl_p2r.population import NonFiniteError, Population, random_derangement
@@ -44,7 +45,6 @@ CHECKPOINT_KEYS = ("env", "layout", "method", "population", "num_envs", "steps_p
                    "collector.workers", "model.actor_cells", "model.critic_cells", "model.critic_input",
                    "model.observation")
 SNAPSHOTS = "snapshots"  # the run directory's folder of policies kept over training
-MATMUL_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}  # model.matmul_dtype: the hidden layers' products
 CRPB_POLICIES = 5  # the paper's protocol: test episodes of 5 randomly chosen agents
 
 
@@ -147,7 +147,8 @@ class Experiment:
             action_spec=action_spec,
             scripted_opponent=task.scripted_opponent,
             critic_input=option(cfg, "model.critic_input", "joint"),
-            matmul_dtype=MATMUL_DTYPES[choice(cfg, "model.matmul_dtype", tuple(MATMUL_DTYPES), default="float32")],
+            matmul_dtype=resolve_matmul_dtype(choice(cfg, "model.matmul_dtype", tuple(MATMUL_DTYPES), default="float32"),
+                                              cfg.device),
         )
         if option(cfg, "init_seeds", None) is not None:
             self.population.initialise_from_seeds(cfg.init_seeds)

@@ -42,7 +42,8 @@ model:
   # at half the critic's input (and the critic reads the actor's input rows)
   critic_input: own
   observation: flat        # flat: the env's observation | egocentric (pommerman): a window centred on the agent
-  matmul_dtype: float32    # float32 | bfloat16: the hidden layers' products (bf16 units: several x faster on wide inputs)
+  matmul_dtype: float32    # float32 | bfloat16: the hidden layers' products (bf16 units: several x faster on wide inputs;
+                           # without AVX512-BF16/AMX units bfloat16 resolves to float32, matmul_precision.py)
 ppo:
   lr: 5.0e-3
   lr_anneal_frames: 1_500_000  # > 0: lr anneals linearly to lr * lr_final_fraction over this many frames, then stays

@@ -25,7 +25,8 @@ model:
   observation: egocentric  # the board re-read around the agent (1,641 inputs): a rule learnt on one cell holds on
                            # every cell (the README: win rate 0.40 at 2M frames against 0.19 with the flat board)
   matmul_dtype: bfloat16   # the wide input layer dominates: bfloat16 products make PPO ~2.3x faster; the same
-                           # curve against SimpleAgent as float32 (0.20 vs 0.22 at 0.66M frames)
+                           # curve against SimpleAgent as float32 (0.20 vs 0.22 at 0.66M frames). Only on bfloat16
+                           # units (AVX512-BF16/AMX): elsewhere float32, with a warning (matmul_precision.py)
 ppo:
   lr: 1.0e-3
   lr_anneal_frames: 0
