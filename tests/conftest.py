@@ -1,5 +1,10 @@
-import pytest
-import torch
+import os
+
+# as importing torchrl_p2r does, but before any test module imports tensordict (whose import makes MKL's first product)
+os.environ.setdefault("MKL_CBWR", "AUTO,STRICT")
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
 
 
 @pytest.fixture

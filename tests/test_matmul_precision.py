@@ -1,4 +1,6 @@
 """model.matmul_dtype: bfloat16 products only where the hardware has bfloat16 units, float32 (said) elsewhere."""
+import os
+import subprocess
 import sys
 import warnings
 from pathlib import Path
@@ -9,6 +11,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_experiment import toy_config, toy_experiment  # noqa: E402
 
+from torchrl_p2r.config import compose  # noqa: E402
+from torchrl_p2r.experiment import build_experiment  # noqa: E402
 from torchrl_p2r.matmul_precision import cpu_has_bfloat16_units, resolve_matmul_dtype  # noqa: E402
 
 AVX2 = {"cpu_name": "AMD EPYC", "avx2": True, "avx512_bf16": False, "amx_bf16": False}
@@ -45,3 +49,35 @@ def test_the_experiment_multiplies_in_what_this_machine_resolves_to(tmp_path):
     assert exp.population.actor.module[0].module.net.matmul_dtype == expected
     assert exp.population.critic.module.net.matmul_dtype == expected
     assert any("has no bfloat16 units" in str(w.message) for w in caught) == (expected == torch.float32)
+
+
+def test_ppo_minibatches_recompute_the_collected_log_probs_exactly_at_the_recipe_defaults(tmp_path):
+    """The first epoch's ratio is exactly 1 on PPO's own minibatches too (other rows than at collection): on an
+    AVX2 CPU that needs MKL's strict reproducibility mode, which importing the package sets (torchrl_p2r/__init__)."""
+    cfg = compose(["method=none"])
+    cfg.frames = cfg.num_envs * cfg.steps_per_batch
+    exp = build_experiment(cfg, tmp_path)
+    collector = exp._make_collector(cfg.frames)
+    batch = next(collector).reshape(cfg.num_envs, -1)
+    collector.shutdown()
+    exp.iteration = 1
+    data = exp._ppo_data(batch)
+    size = data.rows_per_policy // cfg.ppo.minibatches
+    order = torch.randperm(data.rows_per_policy, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        for m in range(cfg.ppo.minibatches):  # as PopulationMAPPOLoss.ppo_loss computes its log-probs
+            index = order[m * size:(m + 1) * size]
+            logits = exp.loss.actor_net.net._layers(data.actor_input.index_select(1, index))
+            log_prob = (logits - logits.logsumexp(-1, keepdim=True)).gather(
+                -1, data.action.index_select(1, index).unsqueeze(-1)).squeeze(-1)
+            assert torch.equal(log_prob, data.log_prob.index_select(1, index))
+
+
+def test_importing_the_package_asks_mkl_for_strict_reproducibility_unless_the_user_chose():
+    code = "import os, torchrl_p2r; print(os.environ['MKL_CBWR'])"
+    env = {k: v for k, v in os.environ.items() if k != "MKL_CBWR"}
+    assert subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                          check=True).stdout.strip() == "AUTO,STRICT"
+    env["MKL_CBWR"] = "COMPATIBLE"
+    assert subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                          check=True).stdout.strip() == "COMPATIBLE"
