@@ -25,6 +25,7 @@ from torchrl.collectors import Collector
 
 from torchrl_p2r.config import compose, for_method
 from torchrl_p2r.experiment import build_experiment, in_process_collector
+from torchrl_p2r.matmul_precision import cpu_summary
 from torchrl_p2r.methods import METHODS
 
 WAYS = {"TorchRL's default: reused buffer + clone": Collector,
@@ -36,7 +37,7 @@ def main() -> None:
     parser.add_argument("--methods", nargs="+", default=["none", "liam"], choices=list(METHODS))
     parser.add_argument("--batches", type=int, default=12, help="timed batches per way (after 2 warm-up ones)")
     args, overrides = parser.parse_known_args()
-    print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; torch threads 1\n")
+    print(f"machine: {cpu_summary()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; torch threads 1\n")
     print("| method | " + " | ".join(WAYS) + " |\n|---|" + "---|" * len(WAYS))
     for method in args.methods:
         # no step stream: it is armed by the loop batch by batch, and two collectors cannot share one

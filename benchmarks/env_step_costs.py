@@ -30,6 +30,7 @@ from torchrl.envs import Compose, InitTracker, TransformedEnv
 
 from torchrl_p2r.config import compose, for_method
 from torchrl_p2r.experiment import build_experiment
+from torchrl_p2r.matmul_precision import cpu_summary
 from torchrl_p2r.methods import METHODS
 
 STEPS = 50
@@ -111,7 +112,7 @@ def main() -> None:
             times.setdefault(f"2|{name}", []).append(steps_ms(bare, between=fn))
         if repeat == 0:
             times.clear()
-    print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; torch threads 1; {cfg.env} "
+    print(f"machine: {cpu_summary()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; torch threads 1; {cfg.env} "
           f"{cfg.get('layout', '')}, {n} envs; ms per {STEPS} env steps, median of {args.repeats}")
     for part, title in (("1", "TorchRL's wrappers, nothing between steps"), ("2", "the task's env, work between steps")):
         print(f"\n| {title} | ms | vs the first row |\n|---|---|---|")

@@ -27,6 +27,7 @@ import torch
 
 from torchrl_p2r.config import compose, for_method
 from torchrl_p2r.experiment import build_experiment
+from torchrl_p2r.matmul_precision import cpu_summary
 from torchrl_p2r.methods import METHODS
 from torchrl_p2r.objectives.liam import liam_update
 
@@ -109,8 +110,9 @@ def main() -> None:
         child.kill()
         child.wait()
     collector.shutdown()
-    print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; collection on core {cores[0]}, the work "
-          f"beside it on core {cores[1]}; {cfg.num_envs} envs x {cfg.steps_per_batch} steps; median of {args.repeats}; "
+    print(f"machine: {cpu_summary()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; collection on core "
+          f"{cores[0]}, the work beside it on core {cores[1]}; {cfg.num_envs} envs x {cfg.steps_per_batch} steps; "
+          f"median of {args.repeats}; "
           f"one LIAM update alone {update_s:.3f} s")
     print("\n| LIAM's collection of one batch | s | vs alone |\n|---|---|---|")
     for name, seconds in rows.items():

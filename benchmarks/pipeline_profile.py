@@ -39,6 +39,7 @@ import torch
 
 from torchrl_p2r.config import compose, for_method
 from torchrl_p2r.experiment import build_experiment
+from torchrl_p2r.matmul_precision import cpu_summary
 from torchrl_p2r.methods import METHODS
 from torchrl_p2r.run_logger import read_scalar
 
@@ -224,7 +225,7 @@ def main() -> None:
     args, overrides = parser.parse_known_args()
     cfg = compose([f"method={args.methods[0]}", *for_method(overrides, args.methods[0], METHODS)])
     frames = cfg.num_envs * cfg.steps_per_batch
-    print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; torch threads {cfg.threads}; "
+    print(f"machine: {cpu_summary()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; torch threads {cfg.threads}; "
           f"{cfg.env} {cfg.get('layout', '')}, population {cfg.population}, {cfg.num_envs} envs x "
           f"{cfg.steps_per_batch} steps = {frames} frames per iteration; options: {' '.join(overrides) or 'defaults'}")
     rows = method_rows(args.methods, args.iterations, overrides, args.rounds)

@@ -13,7 +13,7 @@ from test_experiment import toy_config, toy_experiment  # noqa: E402
 
 from torchrl_p2r.config import compose  # noqa: E402
 from torchrl_p2r.experiment import build_experiment  # noqa: E402
-from torchrl_p2r.matmul_precision import cpu_has_bfloat16_units, resolve_matmul_dtype  # noqa: E402
+from torchrl_p2r.matmul_precision import cpu_has_bfloat16_units, cpu_summary, resolve_matmul_dtype  # noqa: E402
 
 AVX2 = {"cpu_name": "AMD EPYC", "avx2": True, "avx512_bf16": False, "amx_bf16": False}
 SAPPHIRE_RAPIDS = {"cpu_name": "Intel Xeon", "avx2": True, "avx512_bf16": True, "amx_bf16": True}
@@ -81,3 +81,10 @@ def test_importing_the_package_asks_mkl_for_strict_reproducibility_unless_the_us
     env["MKL_CBWR"] = "COMPATIBLE"
     assert subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                           check=True).stdout.strip() == "COMPATIBLE"
+
+
+def test_the_benchmarks_cpu_line_names_the_cpu_its_vector_unit_and_whether_it_has_bfloat16_units():
+    caps = torch.cpu.get_capabilities()
+    line = cpu_summary()
+    assert line.startswith(f"{caps['cpu_name']}, {torch.backends.cpu.get_cpu_capability()}, ")
+    assert line.endswith("no bfloat16 units") != cpu_has_bfloat16_units()

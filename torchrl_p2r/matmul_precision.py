@@ -43,3 +43,10 @@ def resolve_matmul_dtype(name: str, device: str | torch.device = "cpu", capabili
                   "CPU), so PyTorch would emulate bfloat16 products, far slower than float32; multiplying in "
                   "float32 instead (model.matmul_dtype=float32 says so explicitly)", stacklevel=2)
     return torch.float32
+
+
+def cpu_summary() -> str:
+    """``"AMD EPYC, AVX2, no bfloat16 units"``: what the benchmarks print of the CPU their figures come from."""
+    caps = torch.cpu.get_capabilities()
+    units = "bfloat16 units" if cpu_has_bfloat16_units(caps) else "no bfloat16 units"
+    return f"{caps.get('cpu_name', '?')}, {torch.backends.cpu.get_cpu_capability()}, {units}"
