@@ -170,7 +170,8 @@ class StackedMLP(nn.Module):
         With ``matmul_dtype=torch.bfloat16`` the hidden layers multiply in bfloat16 (the CPU's AMX/AVX-512 bf16
         units: ~5x the float32 rate on wide inputs) from float32 parameters; the output layer stays float32, so
         logits and values keep float32 resolution. A row's result does not depend on the other rows of the call
-        (collection and PPO compute the same numbers, as in float32).
+        (collection and PPO compute the same numbers, as in float32; on an AVX2 CPU float32 needs MKL's strict mode
+        for that, which importing the package sets: ``torchrl_p2r/__init__.py``).
         """
         last = len(self.weights) - 1
         low = self.matmul_dtype != torch.float32
