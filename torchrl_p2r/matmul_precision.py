@@ -2,8 +2,8 @@
 
 bfloat16 products pay only on hardware with bfloat16 units: a CPU with AVX512-BF16 or AMX-BF16, a CUDA device
 that supports bfloat16. Elsewhere PyTorch emulates them: on an AVX2 CPU (AMD EPYC, Zen 3, one thread) Pommerman's
-first layer, a ``[10, 400, 1641] x [10, 1641, 64]`` batched product, took 384 ms in bfloat16 against 11.5 ms in
-float32. So ``bfloat16`` is a request for those units, resolved once at start the way
+first layer, a ``[10, 400, 1641] x [10, 1641, 64]`` batched product, took 392 ms in bfloat16 against 11.9 ms in
+float32 (``benchmarks/cpu_numerics.py``). So ``bfloat16`` is a request for those units, resolved once at start the way
 ``torch.set_float32_matmul_precision("medium")`` is: bfloat16 where they exist, float32 (with a warning that says
 so) where they do not.
 """
