@@ -74,9 +74,8 @@ class LIAMEncoder(nn.Module):
         embedding_dim: size of z (authors: 20, run_tests.py:29).
 
     Parameters are named as the authors' ``Encoder`` (``lstm``, ``fc1``, ``embedding``), so its
-    state_dict loads here. ``step`` and ``sequence`` compute the same cell (torch.nn.LSTM's), ``sequence`` as
-    autograd differentiates it most cheaply, ``step`` in fewer ops for the collection's hot path: a rollout
-    step by step and a sequence over it agree to float rounding.
+    state_dict loads here. ``step`` and ``sequence`` compute the same cell in the same order of
+    operations, so a rollout step by step and a sequence over it agree to float rounding.
     """
 
     def __init__(self, observation_dim: int, num_actions: int, hidden: int = 128, fc: int = 128, embedding_dim: int = 20,
@@ -177,43 +176,8 @@ class LIAMEncoder(nn.Module):
             h, c = self.initial_state(n, device=x.device)
         self._check_state("h", h, x.shape[:1])
         self._check_state("c", c, x.shape[:1])
-        h, c = self._fused_cell(x, h.to(x.dtype), c.to(x.dtype))
+        h, c = self._cell(self._input_gates(x), h.to(x.dtype), c.to(x.dtype))
         return self.head(h), h, c
-
-    def _fused_cell(self, x: torch.Tensor, h: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The cell of ``_cell`` for one step in fewer, cheaper ops (the collection's hot path, ~15% faster on a
-        256-row step): one product of ``x ⊕ h`` for the four gates, one sigmoid over them, and tanh as
-        ``tanh(y) = 2σ(2y) − 1`` (sigmoid costs ~1 ns per element here, tanh ~3.4: benchmarks/cpu_numerics.py).
-        The cell gate's weights are doubled in the fused matrix, so its sigmoid is σ(2g) (×2 is exact in floating
-        point). Equal to ``_cell`` to float rounding (~1e-7 on unit-scale states, tests/test_liam.py)."""
-        weight, bias = self._fused_weights()
-        gates = torch.addmm(bias, torch.cat([x, h], -1), weight).sigmoid_()
-        i, f, g, o = gates.chunk(4, -1)
-        c = torch.addcmul(f * c, i, g * 2 - 1)
-        h = o * (torch.sigmoid(c * 2) * 2 - 1)
-        return h, c
-
-    def _fused_weights(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """``[W_ih | W_hh]ᵀ`` ([D + K + H, 4H]) and ``b_ih + b_hh``, the cell gate's columns doubled. Rebuilt at every
-        call where autograd records (so that gradients reach the LSTM's parameters); otherwise cached while the
-        parameters are the same tensors at the same version (an optimiser step, ``copy_`` or ``load_state_dict``
-        bumps the version: the next step rebuilds)."""
-        params = (self.lstm.weight_ih_l0, self.lstm.weight_hh_l0, self.lstm.bias_ih_l0, self.lstm.bias_hh_l0)
-        records = torch.is_grad_enabled() and any(p.requires_grad for p in params)
-        key = tuple((p.data_ptr(), p._version, p.dtype, p.device) for p in params)
-        if not records and getattr(self, "_fused_cache", (None,))[0] == key:
-            return self._fused_cache[1]
-        w_ih, w_hh, b_ih, b_hh = params
-        H = self.hidden
-        scale = torch.ones(4 * H, 1, dtype=w_ih.dtype, device=w_ih.device)
-        scale[2 * H:3 * H] = 2.0
-        with torch.inference_mode(False):  # a cache built under inference_mode must stay usable outside it
-            weight = (torch.cat([w_ih, w_hh], 1) * scale).t()
-            bias = (b_ih + b_hh) * scale[:, 0]
-            if not records:
-                weight = weight.contiguous()
-                self._fused_cache = (key, (weight, bias))
-        return weight, bias
 
     # --- sequences ----------------------------------------------------------------------------
     def sequence(self, observation: torch.Tensor, prev_action: torch.Tensor, is_init: torch.Tensor,
