@@ -14,7 +14,6 @@ op waits for a preempted worker thread. ``--threads 0`` keeps torch's own choice
 from __future__ import annotations
 
 import argparse
-import platform
 import statistics
 import time
 
@@ -22,6 +21,7 @@ import torch
 from torch import nn
 
 from torchrl_p2r import P2REncoder
+from torchrl_p2r.matmul_precision import cpu_summary
 
 # (trajectories N, steps T, features F, window W, hidden, embedding d)
 CASES = [
@@ -64,7 +64,7 @@ def main():
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    print(f"machine: {platform.processor() or platform.machine()}, torch {torch.__version__}, {torch.get_num_threads()} threads, CPU float32")
+    print(f"machine: {cpu_summary()}, torch {torch.__version__}, {torch.get_num_threads()} threads, CPU float32")
     print(f"median of {args.repeats} forward+backward calls each; the encoders alternate\n")
     header = f"{'N':>5} {'T':>4} {'F':>4} {'W':>3} {'hidden':>10} {'d':>3} | {'P2R traj/s':>11} {'Euclid traj/s':>13} | {'P2R/Euclid time':>15}"
     print(header)

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -22,6 +21,8 @@ import time
 from pathlib import Path
 
 import torch
+
+from torchrl_p2r.matmul_precision import cpu_summary
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -191,7 +192,7 @@ def main(argv=None):
         if args.numba_threads:
             numba.set_num_threads(args.numba_threads)
         threads += f", numba {numba.__version__} with {numba.get_num_threads()} threads"
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, {threads}; "
+    print(f"machine: {cpu_summary()}, {os.cpu_count()} CPUs, {threads}; "
           f"figures are medians over windows ({'quick' if args.quick else 'full'} run)")
     rows = []
     if args.env in ("overcooked", "all"):

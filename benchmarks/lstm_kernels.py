@@ -25,6 +25,7 @@ import torch
 import torch.nn.functional as F
 
 from torchrl_p2r.encoders.liam import LIAMEncoder
+from torchrl_p2r.matmul_precision import cpu_summary
 from torchrl_p2r.objectives.liam import LIAMLoss
 
 
@@ -123,7 +124,7 @@ def main() -> None:
             rows.append((name, median_ms(fn, args.repeats), same))
 
     print(f"LIAM's LSTM kernels, {R} rows x {T} steps, observation {D} + {K} actions, LSTM {encoder.hidden}, "
-          f"z {encoder.embedding_dim}; 1 thread, median of {args.repeats}\n")
+          f"z {encoder.embedding_dim}; 1 thread, median of {args.repeats}; {cpu_summary()}\n")
     print("| what | ms | note |\n|---|---|---|")
     for name, ms, note in rows:
         print(f"| {name} | {ms:.2f} | {note} |")

@@ -199,6 +199,57 @@ def test_bad_input_is_named():
         LIAMEncoder(D, K, embedding_dim=0)
 
 
+def cell_by_hand(enc, x, h, c):
+    """torch.nn.LSTM's cell written out in float64, gate order (i, f, g, o)."""
+    lstm = enc.lstm
+    gates = x @ lstm.weight_ih_l0.double().T + lstm.bias_ih_l0.double() + h @ lstm.weight_hh_l0.double().T + lstm.bias_hh_l0.double()
+    gi, gf, gg, go = gates.chunk(4, -1)
+    c = torch.sigmoid(gf) * c + torch.sigmoid(gi) * torch.tanh(gg)
+    return torch.sigmoid(go) * torch.tanh(c), c
+
+
+def test_step_equals_the_lstm_cell_by_hand_and_follows_parameter_updates():
+    """``step`` (the collection's and GAE's one step) is torch.nn.LSTM's cell: float64 to 1e-12, float32 to 1e-6;
+    it follows an in-place update of the weights (also one that bumps no version counter, as a fused optimiser
+    step) and a load_state_dict; where autograd records, its gradients are the cell's."""
+    gen = torch.Generator().manual_seed(3)
+    enc64 = LIAMEncoder(D, K, hidden=H, fc=FC, embedding_dim=Z).double()
+    obs = torch.randn(7, D, generator=gen, dtype=torch.float64)
+    prev = torch.tensor([-1, 0, 1, 2, 0, -1, 2])
+    h, c = torch.randn(7, H, generator=gen, dtype=torch.float64), 3 * torch.randn(7, H, generator=gen, dtype=torch.float64)
+    x = torch.cat([obs, torch.nn.functional.one_hot(prev.clamp(min=0), K).double() * (prev >= 0).unsqueeze(-1)], -1)
+    with torch.no_grad():
+        z, h1, c1 = enc64.step(obs, prev, h, c)
+        h_ref, c_ref = cell_by_hand(enc64, x, h, c)
+        torch.testing.assert_close(h1, h_ref, atol=1e-12, rtol=0)
+        torch.testing.assert_close(c1, c_ref, atol=1e-12, rtol=0)
+        torch.testing.assert_close(z, enc64.head(h_ref), atol=1e-12, rtol=0)
+        enc32 = LIAMEncoder(D, K, hidden=H, fc=FC, embedding_dim=Z)
+        enc32.load_state_dict({k: v.float() for k, v in enc64.state_dict().items()})
+        _, h32, c32 = enc32.step(obs.float(), prev, h.float(), c.float())
+        torch.testing.assert_close(h32.double(), h_ref, atol=1e-6, rtol=0)
+        torch.testing.assert_close(c32.double(), c_ref, atol=1e-6, rtol=0)
+        # new weights in place, the collection copy's refresh and a fused optimiser step alike: the next step uses them
+        for p in enc64.lstm.parameters():
+            p.mul_(-0.5)
+        enc64.step(obs, prev, h, c)
+        enc64.lstm.weight_hh_l0.data.add_(0.25)  # through .data: no version bump
+        h_ref2, _ = cell_by_hand(enc64, x, h, c)
+        assert (h_ref2 - h_ref).abs().max() > 1e-2
+        torch.testing.assert_close(enc64.step(obs, prev, h, c)[1], h_ref2, atol=1e-12, rtol=0)
+        fresh = LIAMEncoder(D, K, hidden=H, fc=FC, embedding_dim=Z).double()
+        enc64.load_state_dict(fresh.state_dict())
+        torch.testing.assert_close(enc64.step(obs, prev, h, c)[1], cell_by_hand(fresh, x, h, c)[0], atol=1e-12, rtol=0)
+    z, _, _ = enc64.step(obs, prev, h, c)
+    z.square().sum().backward()
+    for name, p in enc64.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, name
+    lstm = enc64.lstm
+    h_ref, _ = cell_by_hand(enc64, x, h, c)
+    expected = torch.autograd.grad(enc64.head(h_ref).square().sum(), lstm.weight_hh_l0)[0]
+    torch.testing.assert_close(lstm.weight_hh_l0.grad, expected, atol=1e-12, rtol=0)
+
+
 # --- (c) the online module in a collector ------------------------------------------------------
 
 HORIZON, NUM_ENVS, STEPS = 5, 3, 12  # a batch of 12 steps: episodes end in its middle
