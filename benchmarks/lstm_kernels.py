@@ -10,7 +10,8 @@ Rows (milliseconds, median of ``--repeats``, one intra-op thread):
 - the chunk's whole LIAM loss, forward + backward: eager against ``torch.compile`` (inductor; compile time apart);
 - one Adam step over the loss's parameters: PyTorch's CPU default (a loop per tensor) against ``foreach=True``;
 - one collection step of the online encoder (``LIAMEncoder.step``) against its four matrix products alone, and its
-  LSTM cell against the fused cells PyTorch has (``nn.LSTM`` for one step, ``torch.lstm_cell``).
+  LSTM cell against the fused cells PyTorch has (``nn.LSTM`` for one step, ``torch.lstm_cell``) and against the
+  same cell in fewer ops (one gate tensor, one sigmoid over the four gates, tanh as 2σ(2y) − 1).
 
 The sizes default to the recipe's Overcooked defaults: 128 envs x 2 slots = 256 rows, 5-step chunks
 (``liam.bptt_steps``), observation 96 + 6 actions, LSTM 128, z 20, decoders 128.
@@ -112,8 +113,17 @@ def main() -> None:
         x0 = encoder.features(obs0, prev0, 1)
         ours = encoder._cell(encoder._input_gates(x0), h0, c0)
         cell_args = (w_ih, w_hh, encoder.lstm.bias_ih_l0, encoder.lstm.bias_hh_l0)
+
+        def one_sigmoid_cell():  # tried on the AMD EPYC, where tanh costs 3.4x sigmoid: tanh(y) = 2σ(2y) − 1
+            gates = torch.addmm(encoder.lstm.bias_ih_l0 + encoder.lstm.bias_hh_l0, x0, w_ih.t()).addmm_(h0, w_hh.t())
+            gates.narrow(-1, 2 * encoder.hidden, encoder.hidden).mul_(2)  # the cell gate as 2g: one sigmoid for all four
+            i, f, g, o = gates.sigmoid_().chunk(4, -1)
+            c = torch.addcmul(f * c0, i, g * 2 - 1)
+            return o * (torch.sigmoid(c * 2) * 2 - 1), c
+
         fused = {"online LSTM cell: nn.LSTM, one step (oneDNN)": lambda: encoder.lstm(x0[None], (h0[None], c0[None])),
-                 "online LSTM cell: torch.lstm_cell": lambda: torch.lstm_cell(x0, (h0, c0), *cell_args)}
+                 "online LSTM cell: torch.lstm_cell": lambda: torch.lstm_cell(x0, (h0, c0), *cell_args),
+                 "online LSTM cell: one gate tensor, one sigmoid, tanh = 2σ(2y) − 1": one_sigmoid_cell}
         rows.append(("online LSTM cell: the package's (input gates + cell)",
                      median_ms(lambda: encoder._cell(encoder._input_gates(x0), h0, c0), args.repeats), ""))
         for name, fn in fused.items():
