@@ -225,6 +225,8 @@ def test_nan_loss_stops_the_run_naming_the_iteration(tmp_path):
     [
         (["layout=kitchen"], "layout='kitchen' is not allowed; choose one of cramped_room"),
         (["p2r.mode=both"], "p2r.mode='both' is not allowed; choose one of con, dis, ens"),
+        (["p2r.activation=gelu"], "p2r.activation='gelu' is not allowed; choose one of relu, leaky_relu, elu, tanh"),
+        (["p2r.activation=leaky_relu", "p2r.negative_slope=1.5"], "p2r.negative_slope=1.5 must be a number in (0, 1)"),
         (["logger=tensorboard"], "logger='tensorboard' is not allowed; choose one of csv, wandb"),
         (["population=1"], "population=1 must be an integer >= 2"),
         (["num_envs=6", "population=4"], "num_envs=6 must be a multiple of population x collector.workers"),
@@ -245,6 +247,21 @@ def test_bad_config_fails_at_start_naming_the_option_and_makes_no_directory(tmp_
     with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
         build_experiment(toy_config(*overrides), run_dir)
     assert not run_dir.exists()
+
+
+@pytest.mark.parametrize("overrides, activation, slope", [
+    ([], torch.nn.LeakyReLU, 0.1),  # the recipe's default
+    (["p2r.activation=relu"], torch.nn.ReLU, None),
+    (["p2r.activation=leaky_relu", "p2r.negative_slope=0.3"], torch.nn.LeakyReLU, 0.3),
+    (["p2r.activation=elu"], torch.nn.ELU, None),
+    (["~p2r.activation"], torch.nn.ReLU, None),  # a run saved before the option existed was trained with ReLU
+])
+def test_p2r_activation_option_builds_the_encoder_with_that_nonlinearity(tmp_path, overrides, activation, slope):
+    exp = toy_experiment(toy_config(*overrides), tmp_path)
+    phi = exp.method.encoder.module.mlp.activation
+    assert type(phi) is activation
+    if slope is not None:
+        assert phi.negative_slope == slope
 
 
 def test_snapshots_keep_the_policies_at_fractions_of_the_run_and_load_back(tmp_path):

@@ -2,6 +2,7 @@
 
 import math
 import warnings
+from functools import partial
 
 import pytest
 import torch
@@ -52,7 +53,7 @@ def test_mobius_linear_parameters():
 
 
 @pytest.mark.parametrize("c", [0.5, 1.0])
-@pytest.mark.parametrize("activation", [torch.nn.Tanh, torch.nn.ReLU])  # ReLU runs inside the fused layer
+@pytest.mark.parametrize("activation", [torch.nn.Tanh, torch.nn.ReLU, partial(torch.nn.LeakyReLU, 0.1)])
 def test_hyperbolic_mlp_is_eq10(c, activation):
     torch.manual_seed(0)
     mlp = HyperbolicMLP(6, [8, 7], 3, c=c, activation_class=activation).double()
@@ -84,14 +85,16 @@ def test_hyperbolic_mlp_output_stays_in_ball_and_trains():
         assert torch.isfinite(layer.bias).all() and layer.bias.norm() < 1
 
 
+@pytest.mark.parametrize("slope", [0.0, 0.1])  # ReLU, LeakyReLU(0.1)
 @pytest.mark.parametrize("scale", [None, 0.7, "learned"])
-def test_relu_mlp_as_one_compiled_node_equals_layer_by_layer(scale, monkeypatch):
-    """On CPU a ReLU HyperbolicMLP runs as one autograd node (matmuls and compiled Möbius passes): values and
-    gradients (input, input scale, every weight and bias) equal the layer-by-layer graph's, in float64 and float32,
-    and the float64 gradients pass gradcheck."""
+def test_relu_mlp_as_one_compiled_node_equals_layer_by_layer(scale, slope, monkeypatch):
+    """On CPU a (leaky) ReLU HyperbolicMLP runs as one autograd node (matmuls and compiled Möbius passes): values
+    and gradients (input, input scale, every weight and bias) equal the layer-by-layer graph's, in float64 and
+    float32, and the float64 gradients pass gradcheck."""
+    activation = partial(torch.nn.LeakyReLU, slope) if slope else torch.nn.ReLU
     for dtype, tol in ((torch.float64, dict(rtol=1e-10, atol=1e-12)), (torch.float32, dict(rtol=1e-4, atol=1e-5))):
         torch.manual_seed(1)
-        mlp = HyperbolicMLP(5, [6, 4], 3, c=0.8).to(dtype)
+        mlp = HyperbolicMLP(5, [6, 4], 3, c=0.8, activation_class=activation).to(dtype)
         for i, layer in enumerate(mlp.layers):
             random_bias_(layer, 0.5, seed=20 + i)
         u = (torch.randn(3, 7, 5, dtype=dtype) * 1.5).requires_grad_()
@@ -119,7 +122,7 @@ def test_relu_mlp_as_one_compiled_node_equals_layer_by_layer(scale, monkeypatch)
     s = torch.tensor(0.6, dtype=torch.float64, requires_grad=True) if scale == "learned" else scale
     u = (torch.randn(2, 3, 5, dtype=torch.float64) * 1.5).requires_grad_()
     max_frac = g._max_radius_fraction(torch.float64)
-    assert torch.autograd.gradcheck(lambda u, s, *params: _ReluMLPCPU.apply(u, s, 0.8, max_frac, True, *params), (u, s, *params))
+    assert torch.autograd.gradcheck(lambda u, s, *params: _ReluMLPCPU.apply(u, s, 0.8, max_frac, slope, True, *params), (u, s, *params))
 
 
 def test_relu_mlp_compiled_node_with_frozen_weights(monkeypatch):

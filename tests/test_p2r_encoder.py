@@ -112,7 +112,7 @@ def test_single_window_is_eq10_on_the_flattened_trajectory():
         y = g.mobius_matvec(layer.weight, h, c)  # eq. 8
         h = g.expmap(y, g.transport0(y, g.logmap0(layer.bias, c), c), c)  # eq. 9
         if i < len(layers) - 1:
-            h = g.expmap0(torch.relu(g.logmap0(h, c)), c)  # φ through the origin
+            h = g.expmap0(torch.nn.functional.leaky_relu(g.logmap0(h, c), 0.1), c)  # φ (the default) through 0
     torch.testing.assert_close(enc.embed(x, full_mask(x)), h, rtol=1e-8, atol=1e-9)
 
 

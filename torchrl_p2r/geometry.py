@@ -306,7 +306,7 @@ class _MobiusLayerCPU(torch.autograd.Function):
         need_grad = grad_enabled and (ctx.needs_input_grad[0] or ctx.needs_input_grad[1])
         out = torch.empty(v.shape, dtype=v.dtype)
         coef = np.empty((_nk.N_COEF if need_grad else 2, v2.shape[0]))
-        _nk.layer_forward(v2.numpy(), b2.numpy(), c, max_frac, to_tangent, relu, need_grad, out.view(-1, d).numpy(), coef)
+        _nk.layer_forward(v2.numpy(), b2.numpy(), c, max_frac, to_tangent, relu, 0.0, need_grad, out.view(-1, d).numpy(), coef)
         if need_grad:
             ctx.save_for_backward(v2, b2, out if relu else None)
             ctx.coef, ctx.c, ctx.relu, ctx.b_shape = coef, c, relu, b.shape
@@ -322,7 +322,7 @@ class _MobiusLayerCPU(torch.autograd.Function):
         g_b = torch.empty_like(b2) if need_b else b2.new_empty(0, 0)
         _nk.layer_backward(
             g2.numpy(), v2.numpy(), b2.numpy(), (v2 if out is None else out.view(v2.shape)).numpy(), ctx.coef,
-            ctx.c, ctx.relu, need_v, need_b, g_v.numpy(), g_b.numpy(),
+            ctx.c, ctx.relu, 0.0, need_v, need_b, g_v.numpy(), g_b.numpy(),
         )
         return (
             g_v.view(g_out.shape) if need_v else None,

@@ -80,8 +80,9 @@ def _layer_chain(r, p, q, t, m):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def layer_forward(v, b, c, m, tangent, relu, need_grad, out, coef):
-    """``out = α v + β b`` row by row (ReLU'd when ``relu``); ``b`` has 1 row (shared) or one per row of ``v``.
+def layer_forward(v, b, c, m, tangent, relu, slope, need_grad, out, coef):
+    """``out = α v + β b`` row by row (when ``relu``, a leaky ReLU: ``slope·o`` for ``o <= 0``, 0 at ``slope`` 0);
+    ``b`` has 1 row (shared) or one per row of ``v``.
 
     ``coef`` [N_COEF or 2, rows] receives α, β (and, when ``need_grad``, the backward's coefficients). The rows'
     scalar math runs in passes over all rows (reductions, tanh, artanh, algebra), so that the algebra vectorises.
@@ -122,28 +123,32 @@ def layer_forward(v, b, c, m, tangent, relu, need_grad, out, coef):
             coef[KA, i] = k * a
             coef[SIGMA, i] = lam - mu * y2
     dtype = v.dtype.type
-    zero = dtype(0)
+    zero, neg = dtype(0), dtype(slope)
+    leaky = relu and slope != 0.0
     for i in range(n):
         bi = 0 if b.shape[0] == 1 else i
         alpha, beta = dtype(coef[ALPHA, i]), dtype(coef[BETA, i])
         for j in range(v.shape[1]):
             o = alpha * v[i, j] + beta * b[bi, j]
-            out[i, j] = zero if relu and o <= 0 else o  # a NaN stays NaN
+            if relu and o <= 0:  # a NaN stays NaN
+                o = neg * o if leaky else zero
+            out[i, j] = o
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"reassoc"})
-def layer_backward(g, v, b, out, coef, c, relu, need_v, need_b, g_v, g_b):
+def layer_backward(g, v, b, out, coef, c, relu, slope, need_v, need_b, g_v, g_b):
     """Gradients of :func:`layer_forward`: ``g_v`` per row; ``g_b`` per row, or summed into its single row.
     (Sums and the gradient's linear combinations may be reassociated.)"""
     dtype = v.dtype.type
-    zero = dtype(0)
+    zero, neg = dtype(0), dtype(slope)  # neg: the leaky ReLU's gradient where its output is <= 0
+    leaky = relu and slope != 0.0
     two_c = 2.0 * c
     acc = np.zeros(g_b.shape, dtype=np.float64)
     for i in range(v.shape[0]):
         bi = 0 if b.shape[0] == 1 else i
         ga, gb = zero, zero
         for j in range(v.shape[1]):
-            gj = g[i, j] if not relu or out[i, j] > 0 else zero
+            gj = g[i, j] if not relu or out[i, j] > 0 else (neg * g[i, j] if leaky else zero)
             ga += gj * v[i, j]
             gb += gj * b[bi, j]
         ga, gb = float(ga), float(gb)
@@ -153,13 +158,13 @@ def layer_backward(g, v, b, out, coef, c, relu, need_v, need_b, g_v, g_b):
         if need_v:
             alpha, gr, gp = dtype(coef[ALPHA, i]), dtype(g_r), dtype(g_p)
             for j in range(v.shape[1]):
-                gj = g[i, j] if not relu or out[i, j] > 0 else zero
+                gj = g[i, j] if not relu or out[i, j] > 0 else (neg * g[i, j] if leaky else zero)
                 g_v[i, j] = gj * alpha + gr * v[i, j] + gp * b[bi, j]
         if need_b:
             g_q = two_c * (h * coef[SIGMA, i] + ga * coef[KA, i])
             beta = coef[BETA, i]
             for j in range(v.shape[1]):
-                gj = float(g[i, j]) if not relu or out[i, j] > 0 else 0.0
+                gj = float(g[i, j]) if not relu or out[i, j] > 0 else (slope * float(g[i, j]) if leaky else 0.0)
                 acc[bi, j] += gj * beta + g_p * float(v[i, j]) + g_q * float(b[bi, j])
     if need_b:
         for k in range(g_b.shape[0]):

@@ -3,7 +3,7 @@
 Public API (stable):
 
     encoder = P2REncoder(feature_dim=F, window=W, hidden=(64, 64), embedding_dim=8, c=1.0,
-                         input_scale=None, learn_input_scale=True,
+                         input_scale=None, learn_input_scale=True, activation_class=LEAKY_RELU,
                          in_keys=("trajectory", "trajectory_mask"), out_keys=("embedding",))
     td = encoder(TensorDict({"trajectory": x, "trajectory_mask": m}, batch_size=B))
     td["embedding"]            # [*B, d], inside the ball c‖z‖² < 1
@@ -35,7 +35,8 @@ the balls' stored ``isp_c`` and checked the same way).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from functools import partial
 
 import torch
 import torch.nn.functional as F
@@ -45,6 +46,9 @@ from torch import nn
 from torchrl_p2r import geometry
 from torchrl_p2r.encoders.trajectory import TrajectoryEncoder, zero_masked_steps
 from torchrl_p2r.nn import HyperbolicMLP
+
+# eq. 10's φ, which the paper leaves open (see P2REncoder's activation_class)
+LEAKY_RELU = partial(nn.LeakyReLU, 0.1)
 
 
 class P2RTrajectoryNet(nn.Module):
@@ -60,7 +64,7 @@ class P2RTrajectoryNet(nn.Module):
         c: float = 1.0,
         input_scale: float | None = None,
         learn_input_scale: bool = True,
-        activation_class: type[nn.Module] = nn.ReLU,
+        activation_class: Callable[[], nn.Module] = LEAKY_RELU,
     ):
         super().__init__()
         for name, value in (("feature_dim", feature_dim), ("window", window), ("embedding_dim", embedding_dim)):
@@ -181,7 +185,9 @@ class P2REncoder(TrajectoryEncoder):
         c: curvature of the ball, > 0.
         input_scale: s in ``exp_0(s·w)``; default ``1/√(W·F)``.
         learn_input_scale: learn s (in log space) or keep it fixed.
-        activation_class: the pointwise non-linearity φ of eq. 10.
+        activation_class: the pointwise non-linearity φ of eq. 10 (a module class, or a callable returning a
+            module), default ``LeakyReLU(0.1)``: with ReLU, training could switch every unit of the first hidden
+            layer off on every input while the policies are still alike, and nothing brings them back.
         in_keys: (trajectory key, mask key). out_keys: (embedding key,).
     """
 
@@ -195,7 +201,7 @@ class P2REncoder(TrajectoryEncoder):
         c: float = 1.0,
         input_scale: float | None = None,
         learn_input_scale: bool = True,
-        activation_class: type[nn.Module] = nn.ReLU,
+        activation_class: Callable[[], nn.Module] = LEAKY_RELU,
         in_keys: Sequence[NestedKey] = ("trajectory", "trajectory_mask"),
         out_keys: Sequence[NestedKey] = ("embedding",),
     ):

@@ -3,8 +3,11 @@ Riemannian Adam on the table route; a policy reads its partner's embedding as ``
 gyromidpoint of that partner's latest trajectory embeddings (tangent coordinates at the origin)."""
 from __future__ import annotations
 
+from functools import partial
+
 import torch
 from tensordict import TensorDict, TensorDictBase
+from torch import nn
 
 from torchrl_p2r import geometry
 from torchrl_p2r.config import ConfigError, choice
@@ -14,6 +17,19 @@ from torchrl_p2r.methods.periodic import PeriodicMethod
 from torchrl_p2r.metrics import crpb
 from torchrl_p2r.objectives.p2r import MODES, P2RLoss
 from torchrl_p2r.optim import riemannian_optimizer
+
+# eq. 10's φ (the paper leaves it open); a run saved without the key was trained with ReLU
+ACTIVATIONS = {"relu": nn.ReLU, "leaky_relu": nn.LeakyReLU, "elu": nn.ELU, "tanh": nn.Tanh}
+
+
+def activation_class(cfg):
+    name = choice(cfg, "p2r.activation", tuple(ACTIVATIONS), default="relu")
+    if name != "leaky_relu":
+        return ACTIVATIONS[name]
+    slope = cfg.p2r.get("negative_slope")
+    if isinstance(slope, bool) or not isinstance(slope, (int, float)) or not 0 < slope < 1:
+        raise ConfigError(f"p2r.negative_slope={slope!r} must be a number in (0, 1) with p2r.activation=leaky_relu")
+    return partial(nn.LeakyReLU, float(slope))
 
 
 class P2RMethod(PeriodicMethod):
@@ -26,7 +42,7 @@ class P2RMethod(PeriodicMethod):
         self.embedding_dim = options.embedding_dim
         self.c = float(options.curvature)
         self.encoder = P2REncoder(self.feature_dim, options.window, tuple(options.hidden), options.embedding_dim,
-                                  c=self.c)
+                                  c=self.c, activation_class=activation_class(context.cfg))
         self.loss_module = P2RLoss(mode=options.mode, beta=options.beta, epsilon=options.epsilon, mu=options.mu,
                                    c=self.c)
         self.optimizer = riemannian_optimizer(list(self.encoder.parameters()), lr=options.lr)

@@ -14,8 +14,8 @@ Both layers also take their input as a tangent vector at the origin (``forward_t
 round trip. ``forward(x)`` is ``forward_tangent(log_0 x)``. ``forward_tangent(u, scale=s)`` takes
 the tangent vector ``s·u`` (the scale multiplies the weight, which is cheaper than scaling u).
 
-With ReLU on CPU tensors the whole ``forward_tangent`` is one autograd node (:class:`_ReluMLPCPU`: matmuls and
-the compiled Möbius passes of numba_geometry.py), with the layer-by-layer graph's values and gradients.
+With ReLU or LeakyReLU on CPU tensors the whole ``forward_tangent`` is one autograd node (:class:`_ReluMLPCPU`:
+matmuls and the compiled Möbius passes of numba_geometry.py), with the layer-by-layer graph's values and gradients.
 """
 
 from __future__ import annotations
@@ -86,14 +86,15 @@ class MobiusLinear(nn.Module):
 
 
 class _ReluMLPCPU(torch.autograd.Function):
-    """:meth:`HyperbolicMLP.forward_tangent` with ReLU between layers, on CPU tensors, as one autograd node: per
-    layer a matmul and numba_geometry's compiled Möbius-layer pass (its ReLU included), forward and backward. On
-    small batches the layer-by-layer graph (matmul, transpose, scale and Möbius nodes) costs more in autograd
-    bookkeeping than in arithmetic. Inputs: ``u``, ``scale`` (tensor, number or None), then weight, bias of each
+    """:meth:`HyperbolicMLP.forward_tangent` with a (leaky) ReLU between layers, on CPU tensors, as one autograd
+    node: per layer a matmul and numba_geometry's compiled Möbius-layer pass (its ReLU included), forward and
+    backward. On small batches the layer-by-layer graph (matmul, transpose, scale and Möbius nodes) costs more in
+    autograd bookkeeping than in arithmetic. Inputs: ``u``, ``scale`` (tensor, number or None), the curvature, the
+    ball's radius fraction, the ReLU's negative slope (0: ReLU), whether grad is enabled, then weight, bias of each
     layer; the gradients are the layer-by-layer ones (tested)."""
 
     @staticmethod
-    def forward(ctx, u, scale, c: float, max_frac: float, grad_enabled: bool, *params):
+    def forward(ctx, u, scale, c: float, max_frac: float, slope: float, grad_enabled: bool, *params):
         weights, biases = params[0::2], params[1::2]
         need_grad = grad_enabled and any(ctx.needs_input_grad)  # needs_input_grad is set under no_grad too
         s = None if scale is None else float(scale)
@@ -107,12 +108,12 @@ class _ReluMLPCPU(torch.autograd.Function):
             v_np, b_np = v.numpy(), b.detach().numpy().reshape(1, -1)
             out_np = np.empty_like(v_np)
             coef = np.empty((_nk.N_COEF if need_grad else 2, v_np.shape[0]))
-            _nk.layer_forward(v_np, b_np, c, max_frac, hidden, hidden, need_grad, out_np, coef)
+            _nk.layer_forward(v_np, b_np, c, max_frac, hidden, hidden, slope, need_grad, out_np, coef)
             layers.append((x, v_np, b_np, out_np, coef))
             x = torch.from_numpy(out_np)
         if need_grad:
             ctx.save_for_backward(u, *params)  # for autograd's in-place checks; the pass's own arrays are on ctx
-            ctx.layers, ctx.s, ctx.c = layers, s, c
+            ctx.layers, ctx.s, ctx.c, ctx.slope = layers, s, c, slope
         return x.view(*u.shape[:-1], x.shape[-1])
 
     @staticmethod
@@ -120,7 +121,7 @@ class _ReluMLPCPU(torch.autograd.Function):
     def backward(ctx, g_out):
         _, *params = ctx.saved_tensors
         weights = params[0::2]
-        need_u, need_s, *need_params = ctx.needs_input_grad[:2] + ctx.needs_input_grad[5:]
+        need_u, need_s, *need_params = ctx.needs_input_grad[:2] + ctx.needs_input_grad[6:]
         grads = [None] * len(params)
         g_s = None
         g = g_out.reshape(-1, g_out.shape[-1]).contiguous()
@@ -130,7 +131,8 @@ class _ReluMLPCPU(torch.autograd.Function):
             need_w, need_b = need_params[2 * i], need_params[2 * i + 1]
             g_v_np = np.empty_like(v_np)
             g_b_np = np.empty_like(b_np) if need_b else b_np[:0]
-            _nk.layer_backward(g.numpy(), v_np, b_np, out_np, coef, ctx.c, hidden, True, need_b, g_v_np, g_b_np)
+            _nk.layer_backward(g.numpy(), v_np, b_np, out_np, coef, ctx.c, hidden, ctx.slope, True, need_b, g_v_np,
+                               g_b_np)
             g_v = torch.from_numpy(g_v_np)
             if need_b:
                 grads[2 * i + 1] = torch.from_numpy(g_b_np).view(-1)
@@ -146,7 +148,7 @@ class _ReluMLPCPU(torch.autograd.Function):
                 if scaled:
                     g.mul_(ctx.s)
         g_u = g.view(g_out.shape[:-1] + (g.shape[-1],)) if need_u else None
-        return (g_u, g_s, None, None, None, *grads)
+        return (g_u, g_s, None, None, None, None, *grads)
 
 
 class HyperbolicMLP(nn.Module):
@@ -157,7 +159,8 @@ class HyperbolicMLP(nn.Module):
         hidden: widths of the hidden layers (may be empty: one MobiusLinear).
         out_features: size of the output points.
         c: curvature, > 0.
-        activation_class: the pointwise non-linearity φ (an ``nn.Module`` class), default ReLU.
+        activation_class: the pointwise non-linearity φ (an ``nn.Module`` class, or a callable returning a module,
+            e.g. ``functools.partial(nn.LeakyReLU, 0.1)``), default ReLU.
     """
 
     def __init__(
@@ -180,7 +183,8 @@ class HyperbolicMLP(nn.Module):
         if self._runs_compiled(u):
             params = [t for layer in self.layers for t in (layer.weight, layer.bias)]
             max_frac = geometry._max_radius_fraction(u.dtype)
-            return _ReluMLPCPU.apply(u, scale, self.c, max_frac, torch.is_grad_enabled(), *params)
+            slope = float(getattr(self.activation, "negative_slope", 0.0))
+            return _ReluMLPCPU.apply(u, scale, self.c, max_frac, slope, torch.is_grad_enabled(), *params)
         *hidden, last = self.layers
         fuse_relu = type(self.activation) is nn.ReLU  # applied inside the layer's fused pass
         for layer in hidden:
@@ -192,8 +196,9 @@ class HyperbolicMLP(nn.Module):
         return last.forward_tangent(u, scale)
 
     def _runs_compiled(self, u: torch.Tensor) -> bool:
-        """ReLU, CPU tensors of one float dtype, every layer with its bias: one compiled node (:class:`_ReluMLPCPU`)."""
-        if type(self.activation) is not nn.ReLU or not geometry._compiled(u):
+        """(Leaky) ReLU, CPU tensors of one float dtype, every layer with its bias: one compiled node
+        (:class:`_ReluMLPCPU`)."""
+        if type(self.activation) not in (nn.ReLU, nn.LeakyReLU) or not geometry._compiled(u):
             return False
         return all(
             layer.bias is not None and t.is_cpu and t.dtype == u.dtype for layer in self.layers for t in (layer.weight, layer.bias)
