@@ -46,12 +46,10 @@ def main():
     order = torch.randperm(data.rows_per_policy, generator=torch.Generator().manual_seed(0))
     worst = 0.0
     with torch.no_grad():
-        for m in range(cfg.ppo.minibatches):  # as PopulationMAPPOLoss.ppo_loss computes its log-probs
+        for m in range(cfg.ppo.minibatches):
             index = order[m * size:(m + 1) * size]
-            logits = exp.loss.actor_net.net._layers(data.actor_input.index_select(1, index))
-            log_prob = (logits - logits.logsumexp(-1, keepdim=True)).gather(
-                -1, data.action.index_select(1, index).unsqueeze(-1)).squeeze(-1)
-            worst = max(worst, (log_prob - data.log_prob.index_select(1, index)).abs().max().item())
+            gap = exp.loss.action_log_probs(data, index) - data.log_prob.index_select(1, index)
+            worst = max(worst, gap.abs().max().item())
     print(worst)
 
 if __name__ == "__main__":

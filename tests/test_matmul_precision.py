@@ -65,12 +65,9 @@ def test_ppo_minibatches_recompute_the_collected_log_probs_exactly_at_the_recipe
     size = data.rows_per_policy // cfg.ppo.minibatches
     order = torch.randperm(data.rows_per_policy, generator=torch.Generator().manual_seed(0))
     with torch.no_grad():
-        for m in range(cfg.ppo.minibatches):  # as PopulationMAPPOLoss.ppo_loss computes its log-probs
+        for m in range(cfg.ppo.minibatches):
             index = order[m * size:(m + 1) * size]
-            logits = exp.loss.actor_net.net._layers(data.actor_input.index_select(1, index))
-            log_prob = (logits - logits.logsumexp(-1, keepdim=True)).gather(
-                -1, data.action.index_select(1, index).unsqueeze(-1)).squeeze(-1)
-            assert torch.equal(log_prob, data.log_prob.index_select(1, index))
+            assert torch.equal(exp.loss.action_log_probs(data, index), data.log_prob.index_select(1, index))
 
 
 def test_importing_the_package_asks_mkl_for_strict_reproducibility_unless_the_user_chose():

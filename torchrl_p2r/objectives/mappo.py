@@ -196,6 +196,17 @@ class PopulationMAPPOLoss(nn.Module):
         losses = self.rl(minibatch)
         return total_loss(losses), losses
 
+    def action_log_probs(self, data: PPOData, index: torch.Tensor | None = None) -> torch.Tensor:
+        """log π(a | o, e) [A, m] of the taken actions on the rows ``index`` of every policy, as :meth:`ppo_loss`
+        computes them (at the first epoch they equal the collected ``data.log_prob`` exactly)."""
+        take = (lambda x: x) if index is None else (lambda x: x.index_select(1, index))  # noqa: E731
+        return self._log_probs(take(data.actor_input), take(data.action))[1]
+
+    def _log_probs(self, actor_input: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        logits = self.actor_net.net._layers(actor_input)  # [A, m, K]
+        log_pmf = logits - logits.logsumexp(-1, keepdim=True)
+        return log_pmf, log_pmf.gather(-1, action.unsqueeze(-1)).squeeze(-1)
+
     def ppo_loss(self, data: PPOData, index: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
         """The clipped objective on the rows ``index [m]`` of every policy (all rows if ``None``): the same terms
         as ``MAPPOLoss`` (ratio clipped in log space, smooth-L1 critic loss, Categorical entropy), each a mean
@@ -203,9 +214,7 @@ class PopulationMAPPOLoss(nn.Module):
         take = (lambda x: x) if index is None else (lambda x: x.index_select(1, index))  # noqa: E731
         actor_input = take(data.actor_input)
         critic_input = actor_input if data.critic_input is data.actor_input else take(data.critic_input)
-        logits = self.actor_net.net._layers(actor_input)  # [A, m, K]
-        log_pmf = logits - logits.logsumexp(-1, keepdim=True)
-        log_prob = log_pmf.gather(-1, take(data.action).unsqueeze(-1)).squeeze(-1)
+        log_pmf, log_prob = self._log_probs(actor_input, take(data.action))
         entropy = -(log_pmf * log_pmf.exp()).sum(-1)  # log_pmf is normalised: its exp is Categorical.probs
         log_weight = log_prob - take(data.log_prob)
         advantage = take(data.advantage)
