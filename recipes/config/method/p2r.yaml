@@ -14,10 +14,11 @@ p2r:
                            # beta 1, one seed)
   hidden: [64, 64]
   activation: leaky_relu   # eq. 10's φ, which the paper leaves open: relu | leaky_relu | elu | tanh. With ReLU the
-  negative_slope: 0.1      # encoder died in 5 of 8 headline runs (seeds 0-7, AMD EPYC): while the two policies still
-                           # played alike, CON shrank the embeddings by switching the first hidden layer's units off
-                           # until none was on for any input, and no gradient reaches them again. LeakyReLU(0.1),
-                           # the one slope tried: 0 of 8 (README, "P2R's encoder dying")
+  negative_slope: 0.1      # encoder died (AMD EPYC) in 3 of 8 128-iteration headline runs (benchmarks/encoder_collapse.py)
+                           # and in 2 of 3 full ones: while the two policies still played alike, CON shrank the
+                           # embeddings by switching the first hidden layer's units off until none was on for any
+                           # input, and no gradient reaches them again. LeakyReLU(0.1), the one slope tried: 0 of 8
+                           # (README, "P2R's encoder dying")
   lr: 1.0e-3               # its own Riemannian Adam. Was 1e-2: at beta 1 the CRPB stays 0.53-0.63 and the probe falls
                            # to 0.24-0.28; at beta 0.1 it reaches 0.13-0.15 by 100 steps, then drifts to 0.19-0.20 at
                            # 1000 (probe 0.45-0.56). At 1e-3: 0.15 at 100, 0.12 at 300, 0.13 at 1000 steps (probe
