@@ -1,4 +1,5 @@
-"""What LIAM's update costs the collection running beside it: in a thread of the same process, or in another process.
+"""What LIAM's update costs the collection running beside it (in a thread or in another process), and whether the
+collection can hand part of its own online step to the second core.
 
     python benchmarks/overlap_contention.py
     python benchmarks/overlap_contention.py num_envs=64
@@ -9,11 +10,19 @@ each), first in a thread of this process, then in a second process; the collecti
 update to the other either way. Also beside a thread of plain float32 matrix products (1280 x 512 x 512), which
 hold the GIL for microseconds each. The update's ~1,000 small ops per chunk each take and give back the GIL, and
 the collection's own small ops wait for it: that is why LIAM's update runs in a second process
-(``torchrl_p2r/methods/liam_process.py``). Extra arguments are recipe options (key=value).
+(``torchrl_p2r/methods/liam_process.py``).
+
+Then the other way round: can the collection hand part of its own online LSTM step to the second core? Two designs
+that were tried, each timed alone and beside the update's second process (the loop's situation): the step's rows
+in two halves, one half computed by a thread on the other core (``encoder.step`` on each half, bit-identical
+here), and the next step's recurrent product (b + W_hh h) started on such a thread as soon as h is known, so that
+it runs beside the actor and the env step (the same cell, summed in another order: not bit-identical to the
+package's step). Extra arguments are recipe options (key=value).
 """
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import os
 import statistics
 import subprocess
@@ -26,6 +35,7 @@ from pathlib import Path
 import torch
 
 from torchrl_p2r.config import compose, for_method
+from torchrl_p2r.encoders.liam import LIAMOnlineEncoder, _set_next
 from torchrl_p2r.experiment import build_experiment
 from torchrl_p2r.matmul_precision import cpu_summary
 from torchrl_p2r.methods import METHODS
@@ -44,6 +54,57 @@ while True:
 """
 
 
+def pinned_pool(core: int) -> concurrent.futures.ThreadPoolExecutor:
+    return concurrent.futures.ThreadPoolExecutor(1, initializer=os.sched_setaffinity, initargs=(0, {core}))
+
+
+def halves_on_a_thread(online: LIAMOnlineEncoder, core: int):
+    """``online.encoder.step`` with its rows in two halves, the second computed by a thread on ``core``."""
+    pool, step = pinned_pool(core), online.encoder.step
+    other_step = torch.no_grad()(step)  # grad mode is per thread
+
+    def split(obs, prev, h, c):
+        m = obs.shape[0] // 2
+        other = pool.submit(other_step, obs[m:], prev[m:], h[m:], c[m:])
+        first = step(obs[:m], prev[:m], h[:m], c[:m])
+        return tuple(torch.cat(pair) for pair in zip(first, other.result()))
+    return split
+
+
+def recurrent_ahead_on_a_thread(online: LIAMOnlineEncoder, core: int):
+    """``online._forward_step`` that starts the next step's ``b + W_hh h`` on a thread on ``core`` (kept only while
+    the state handed back is the one it was started on: same storage, no write since)."""
+    pool, enc, pending = pinned_pool(core), online.encoder, {}
+    recurrent = torch.no_grad()(torch.addmm)
+
+    def forward(tensordict):
+        E, A, H = tensordict.shape, online.n_agents, enc.hidden
+        n = E.numel()
+        obs = tensordict.get(online.observation_key).reshape(n * A, -1)
+        h = tensordict.get(online.hidden_key).reshape(n * A, H)
+        c = tensordict.get(online.cell_key).reshape(n * A, H)
+        prev = tensordict.get(online.prev_action_key).reshape(n * A)
+        w, b = enc.lstm.weight_hh_l0, enc.lstm.bias_ih_l0 + enc.lstm.bias_hh_l0
+        ahead = pending.pop("ahead", None)
+        gates_h = ahead[0].result() if ahead is not None and ahead[1] == (h.data_ptr(), h._version) else torch.addmm(b, h, w.t())
+        is_init = tensordict.get(online.is_init_key)
+        if is_init.any():
+            reset = is_init.reshape(n, -1).any(-1).repeat_interleave(A)
+            keep = (~reset).unsqueeze(-1)
+            gates_h, c, prev = torch.where(keep, gates_h, b), torch.where(keep, c, 0.0), torch.where(reset, -1, prev)
+        gates = torch.addmm(gates_h, enc.features(obs, prev, 1), enc.lstm.weight_ih_l0.t())
+        i, f, g, o = gates.chunk(4, -1)
+        c = torch.addcmul(f.sigmoid() * c, i.sigmoid(), g.tanh())
+        h = o.sigmoid() * c.tanh()
+        pending["ahead"] = (pool.submit(recurrent, b, h, w.t()), (h.data_ptr(), h._version))
+        tensordict.set(online.embedding_key, enc.head(h).reshape(*E, A, -1))
+        _set_next(tensordict, online.hidden_key, h.reshape(*E, A, H))
+        _set_next(tensordict, online.cell_key, c.reshape(*E, A, H))
+        return tensordict
+    forward.pending = pending  # cleared between runs: a freed state's storage can be reused by the next one
+    return forward
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=7)
@@ -55,7 +116,7 @@ def main() -> None:
         raise SystemExit(f"needs two cores, this process may use {cores}")
     os.sched_setaffinity(0, {cores[0]})  # this thread (and the threads it starts, unless they move)
     exp = build_experiment(cfg, Path(tempfile.mkdtemp(prefix="p2r-contention-")))
-    collector = exp._make_collector(cfg.num_envs * cfg.steps_per_batch * (4 * args.repeats + 2))
+    collector = exp._make_collector(cfg.num_envs * cfg.steps_per_batch * (8 * args.repeats + 2))  # eight timed rows
     batch = next(collector).reshape(cfg.num_envs, -1)
 
     def collect() -> float:
@@ -95,7 +156,32 @@ def main() -> None:
     start = time.perf_counter()
     update()()
     update_s = time.perf_counter() - start
-    rows = {"alone": collect(),
+    online = exp.method.online  # the collection policy's module
+    package_step, package_forward = online.encoder.step, online._forward_step
+    split, ahead = halves_on_a_thread(online, cores[1]), recurrent_ahead_on_a_thread(online, cores[1])
+
+    def variants(suffix: str) -> dict[str, float]:
+        """The package's step, then the two designs of the module docstring, on the same collector."""
+        out = {f"rows in two halves, one on a thread on the other core{suffix}": None,
+               f"next recurrent product ahead on a thread on the other core{suffix}": None}
+        for name, patch in zip(out, ({"step": split}, {"_forward_step": ahead})):
+            for attribute, value in patch.items():
+                setattr(online.encoder if attribute == "step" else online, attribute, value)
+            try:
+                out[name] = collect()
+            finally:
+                online.encoder.step, online._forward_step = package_step, package_forward
+                ahead.pending.clear()
+        return out
+
+    probe = batch[:, 0].clone()  # one step's input for every env: the halves' result against the package's
+    with torch.no_grad():
+        whole = LIAMOnlineEncoder._forward_step(online, probe.clone())
+        online.encoder.step = split
+        halves = LIAMOnlineEncoder._forward_step(online, probe.clone())
+        online.encoder.step = package_step
+    identical = torch.equal(whole[online.embedding_key], halves[online.embedding_key])
+    rows = {"alone": collect(), **variants(", alone"),
             "beside LIAM's update in a thread": beside_thread(update),
             "beside matrix products in a thread": beside_thread(products)}
     path = Path(tempfile.mkdtemp(prefix="p2r-contention-")) / "work.pt"
@@ -106,6 +192,7 @@ def main() -> None:
         child.stdout.readline()
         time.sleep(0.5)
         rows["beside LIAM's update in a second process"] = collect()
+        rows.update(variants(", beside LIAM's update in a second process"))
     finally:
         child.kill()
         child.wait()
@@ -113,7 +200,7 @@ def main() -> None:
     print(f"machine: {cpu_summary()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; collection on core "
           f"{cores[0]}, the work beside it on core {cores[1]}; {cfg.num_envs} envs x {cfg.steps_per_batch} steps; "
           f"median of {args.repeats}; "
-          f"one LIAM update alone {update_s:.3f} s")
+          f"one LIAM update alone {update_s:.3f} s; the halves' embeddings bit-identical to one step's: {identical}")
     print("\n| LIAM's collection of one batch | s | vs alone |\n|---|---|---|")
     for name, seconds in rows.items():
         print(f"| {name} | {seconds:.3f} | {seconds / rows['alone']:.2f}x |")
