@@ -3,6 +3,7 @@ collection can hand part of its own online step to the second core.
 
     python benchmarks/overlap_contention.py
     python benchmarks/overlap_contention.py num_envs=64
+    python benchmarks/overlap_contention.py --loop 5    # the two designs below in the recipe's loop, against none
 
 One default batch of LIAM's collection (median of ``--repeats``) timed alone, then beside LIAM's update running
 over and over on a collected batch (``liam_update``, the authors' schedule: 10 chunks of 5 steps, an Adam step
@@ -17,12 +18,16 @@ that were tried, each timed alone and beside the update's second process (the lo
 in two halves, one half computed by a thread on the other core (``encoder.step`` on each half, bit-identical
 here), and the next step's recurrent product (b + W_hh h) started on such a thread as soon as h is known, so that
 it runs beside the actor and the env step (the same cell, summed in another order: not bit-identical to the
-package's step). Extra arguments are recipe options (key=value).
+package's step). With ``--loop N``, instead of the table: the recipe's loop (``pipeline_profile.run_loop``, nothing
+pinned, as the package runs it) for ``none``, LIAM with the package's step and LIAM with each design, N rounds in
+alternating order, each LIAM variant's median iteration over that round's ``none``. Extra arguments are recipe
+options (key=value).
 """
 from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import functools
 import os
 import statistics
 import subprocess
@@ -54,12 +59,14 @@ while True:
 """
 
 
-def pinned_pool(core: int) -> concurrent.futures.ThreadPoolExecutor:
+def pinned_pool(core: int | None) -> concurrent.futures.ThreadPoolExecutor:
+    if core is None:
+        return concurrent.futures.ThreadPoolExecutor(1)
     return concurrent.futures.ThreadPoolExecutor(1, initializer=os.sched_setaffinity, initargs=(0, {core}))
 
 
-def halves_on_a_thread(online: LIAMOnlineEncoder, core: int):
-    """``online.encoder.step`` with its rows in two halves, the second computed by a thread on ``core``."""
+def halves_on_a_thread(online: LIAMOnlineEncoder, core: int | None):
+    """``online.encoder.step`` with its rows in two halves, the second computed by a thread on ``core`` (None: any)."""
     pool, step = pinned_pool(core), online.encoder.step
     other_step = torch.no_grad()(step)  # grad mode is per thread
 
@@ -71,7 +78,7 @@ def halves_on_a_thread(online: LIAMOnlineEncoder, core: int):
     return split
 
 
-def recurrent_ahead_on_a_thread(online: LIAMOnlineEncoder, core: int):
+def recurrent_ahead_on_a_thread(online: LIAMOnlineEncoder, core: int | None):
     """``online._forward_step`` that starts the next step's ``b + W_hh h`` on a thread on ``core`` (kept only while
     the state handed back is the one it was started on: same storage, no write since)."""
     pool, enc, pending = pinned_pool(core), online.encoder, {}
@@ -105,10 +112,56 @@ def recurrent_ahead_on_a_thread(online: LIAMOnlineEncoder, core: int):
     return forward
 
 
+def in_the_loop(rounds: int, iterations: int, overrides: list[str]) -> None:
+    """The module docstring's ``--loop``: every LIAM online module the loop builds gets the design on first use."""
+    from pipeline_profile import run_loop  # a sibling script
+
+    package = LIAMOnlineEncoder._forward_step
+
+    def install(design) -> None:
+        made = {}
+
+        def forward(self, tensordict):
+            if id(self) not in made:
+                if design is halves_on_a_thread:
+                    self.encoder.step = design(self, None)
+                    made[id(self)] = functools.partial(package, self)
+                else:
+                    made[id(self)] = design(self, None)
+            return made[id(self)](tensordict)
+        LIAMOnlineEncoder._forward_step = package if design is None else forward
+
+    variants = {"none": ("none", None), "liam, the package's step": ("liam", None),
+                "liam, rows in two halves, one on a thread": ("liam", halves_on_a_thread),
+                "liam, next recurrent product ahead on a thread": ("liam", recurrent_ahead_on_a_thread)}
+    seconds = {name: [] for name in variants}
+    for r in range(rounds):
+        for name in (list(variants) if r % 2 == 0 else list(variants)[::-1]):
+            method, design = variants[name]
+            install(design)
+            try:
+                out = run_loop(method, iterations, overrides)
+            finally:
+                install(None)
+            seconds[name].append(statistics.median(a + b for a, b in zip(out["collect"], out["train"])))
+    print(f"machine: {cpu_summary()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; the recipe's loop, "
+          f"{iterations} iterations per run (the first left out), {rounds} rounds; nothing pinned")
+    print("\n| variant | iteration s (median of rounds) | vs none (median of rounds) | rounds |\n|---|---|---|---|")
+    for name, values in seconds.items():
+        ratios = [v / n for v, n in zip(values, seconds["none"])]
+        print(f"| {name} | {statistics.median(values):.3f} | {statistics.median(ratios):.2f}x | "
+              f"{', '.join(f'{x:.2f}' for x in ratios)} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--loop", type=int, default=0, metavar="ROUNDS",
+                        help="instead of the table, the designs in the recipe's loop against none, this many rounds")
+    parser.add_argument("--loop-iterations", type=int, default=8)
     args, overrides = parser.parse_known_args()
+    if args.loop:
+        return in_the_loop(args.loop, args.loop_iterations, overrides)
     cfg = compose(["method=liam", *for_method(overrides, "liam", METHODS)])
     torch.set_num_threads(cfg.threads)
     cores = sorted(os.sched_getaffinity(0))
