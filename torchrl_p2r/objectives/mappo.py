@@ -56,6 +56,11 @@ class PPOData:
         return self.rows.shape[1]
 
 
+def _rows_taker(index: torch.Tensor | None):
+    """Selects the rows ``index`` of every policy (dim 1 of ``[A, R, ...]``); all rows when ``index`` is None."""
+    return (lambda x: x) if index is None else (lambda x: x.index_select(1, index))  # noqa: E731
+
+
 class PopulationMAPPOLoss(nn.Module):
     """MAPPO over a :class:`Population`.
 
@@ -199,7 +204,7 @@ class PopulationMAPPOLoss(nn.Module):
     def action_log_probs(self, data: PPOData, index: torch.Tensor | None = None) -> torch.Tensor:
         """log π(a | o, e) [A, m] of the taken actions on the rows ``index`` of every policy, as :meth:`ppo_loss`
         computes them (at the first epoch they equal the collected ``data.log_prob`` exactly)."""
-        take = (lambda x: x) if index is None else (lambda x: x.index_select(1, index))  # noqa: E731
+        take = _rows_taker(index)
         return self._log_probs(take(data.actor_input), take(data.action))[1]
 
     def _log_probs(self, actor_input: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -211,7 +216,7 @@ class PopulationMAPPOLoss(nn.Module):
         """The clipped objective on the rows ``index [m]`` of every policy (all rows if ``None``): the same terms
         as ``MAPPOLoss`` (ratio clipped in log space, smooth-L1 critic loss, Categorical entropy), each a mean
         over the minibatch's rows. Returns the total and the detached terms."""
-        take = (lambda x: x) if index is None else (lambda x: x.index_select(1, index))  # noqa: E731
+        take = _rows_taker(index)
         actor_input = take(data.actor_input)
         critic_input = actor_input if data.critic_input is data.actor_input else take(data.critic_input)
         log_pmf, log_prob = self._log_probs(actor_input, take(data.action))
