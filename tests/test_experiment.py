@@ -1,6 +1,7 @@
 """The loop of Algorithm 1 on a toy env: end to end, logs, checkpoints, exact resume, NaN stops, config errors."""
 import functools
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -12,7 +13,7 @@ from toy_env import NUM_ACTIONS, ToyCoopEnv  # noqa: E402
 
 from torchrl_p2r.checkpoint import IncompatibleCheckpointError  # noqa: E402
 from torchrl_p2r.config import ConfigError, compose, validate_config  # noqa: E402
-from torchrl_p2r.experiment import Experiment, NonFiniteError, build_experiment  # noqa: E402
+from torchrl_p2r.experiment import Experiment, NonFiniteError, build_experiment, representation_thread  # noqa: E402
 from torchrl_p2r.methods.periodic import FrameSchedule  # noqa: E402
 from torchrl_p2r.run_logger import read_scalar  # noqa: E402
 from torchrl_p2r.tasks import Task  # noqa: E402
@@ -198,6 +199,23 @@ def test_the_overlapped_representation_update_gives_the_sequential_results(tmp_p
         if isinstance(a, torch.Tensor):
             assert torch.equal(a, b), k
 
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir() or (os.cpu_count() or 1) < 2,
+                    reason="counts this process's threads in /proc (Linux), on a machine with 2+ cores")
+def test_the_representation_thread_keeps_the_configured_intra_op_threads():
+    """cfg.threads reaches the update's thread: a thread started after torch.set_num_threads(1) would run MKL's sgemm
+    with one OpenMP thread per core (an extra OpenMP thread, spinning beside PPO's epochs on the main thread)."""
+    threads = lambda: len(os.listdir("/proc/self/task"))  # noqa: E731
+    a, b = torch.randn(256, 128), torch.randn(128, 512)
+    torch.set_num_threads(1)
+    executor = representation_thread(1)
+    try:
+        before = threads()
+        assert torch.equal(executor.submit(torch.mm, a, b).result(), a @ b)
+        assert threads() == before + 1  # the executor's own thread, nothing else
+    finally:
+        executor.shutdown(wait=True)
 
 def test_resume_refuses_a_different_population(tmp_path):
     toy_experiment(toy_config("frames=160"), tmp_path).run()

@@ -107,6 +107,17 @@ def option(cfg: DictConfig, key: str, default):
     return OmegaConf.select(cfg, key, default=default)
 
 
+def representation_thread(threads: int) -> concurrent.futures.ThreadPoolExecutor:
+    """The one-thread executor for the representation update beside PPO's epochs, with ``threads`` intra-op threads.
+
+    ``torch.set_num_threads`` in the main thread does not reach a thread started later: there MKL's sgemm asks
+    OpenMP for as many threads as cores, and on 2 cores its second OpenMP thread spins beside the main thread's PPO
+    epochs. Setting the count in the new thread itself keeps ``cfg.threads`` (one OpenMP team per thread).
+    """
+    return concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="representation",
+                                                 initializer=torch.set_num_threads, initargs=(threads,))
+
+
 class Experiment:
     """Algorithm 1 for one config and one run directory.
 
@@ -432,7 +443,7 @@ class Experiment:
         # second core hides its cost; the results are those of the sequential loop (the method draws from the
         # loop's generator only, PPO from torch's global RNG). A method with a step stream (LIAM) has begun its
         # update while the batch was collected, in its own process; this thread then waits for it
-        overlap = (concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="representation")
+        overlap = (representation_thread(cfg.threads)
                    if option(cfg, "overlap_representation", False) and self.method.embedding_dim else None)
         last_return = float("nan")
         t0 = time.perf_counter()
