@@ -11,7 +11,8 @@ each), first in a thread of this process, then in a second process; the collecti
 update to the other either way. Also beside a thread of plain float32 matrix products (1280 x 512 x 512), which
 hold the GIL for microseconds each. The update's ~1,000 small ops per chunk each take and give back the GIL, and
 the collection's own small ops wait for it: that is why LIAM's update runs in a second process
-(``torchrl_p2r/methods/liam_process.py``).
+(``torchrl_p2r/methods/liam_process.py``). Every thread started here sets one intra-op thread itself: a thread
+started later does not inherit ``torch.set_num_threads``, and its sgemm would use one OpenMP thread per core.
 
 Then the other way round: can the collection hand part of its own online LSTM step to the second core? Two designs
 that were tried, each timed alone and beside the update's second process (the loop's situation): the step's rows
@@ -59,10 +60,16 @@ while True:
 """
 
 
+def one_intra_op_thread(core: int | None = None) -> None:
+    """A new thread's set-up: one intra-op thread (``torch.set_num_threads`` in the main thread does not reach a
+    thread started later, where MKL's sgemm would use one OpenMP thread per core), pinned to ``core`` if given."""
+    torch.set_num_threads(1)
+    if core is not None:
+        os.sched_setaffinity(0, {core})  # this thread only (Linux)
+
+
 def pinned_pool(core: int | None) -> concurrent.futures.ThreadPoolExecutor:
-    if core is None:
-        return concurrent.futures.ThreadPoolExecutor(1)
-    return concurrent.futures.ThreadPoolExecutor(1, initializer=os.sched_setaffinity, initargs=(0, {core}))
+    return concurrent.futures.ThreadPoolExecutor(1, initializer=one_intra_op_thread, initargs=(core,))
 
 
 def halves_on_a_thread(online: LIAMOnlineEncoder, core: int | None):
@@ -184,7 +191,7 @@ def main() -> None:
         stop = threading.Event()
 
         def loop():
-            os.sched_setaffinity(0, {cores[1]})  # this thread only (Linux): the other core
+            one_intra_op_thread(cores[1])  # the other core
             state = work()
             while not stop.is_set():
                 state()
