@@ -200,7 +200,6 @@ def test_the_overlapped_representation_update_gives_the_sequential_results(tmp_p
             assert torch.equal(a, b), k
 
 
-
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir() or (os.cpu_count() or 1) < 2,
                     reason="counts this process's threads in /proc (Linux), on a machine with 2+ cores")
 def test_the_representation_thread_keeps_the_configured_intra_op_threads():
@@ -216,6 +215,7 @@ def test_the_representation_thread_keeps_the_configured_intra_op_threads():
         assert threads() == before + 1  # the executor's own thread, nothing else
     finally:
         executor.shutdown(wait=True)
+
 
 def test_resume_refuses_a_different_population(tmp_path):
     toy_experiment(toy_config("frames=160"), tmp_path).run()

@@ -58,7 +58,7 @@ class PPOData:
 
 def _rows_taker(index: torch.Tensor | None):
     """Selects the rows ``index`` of every policy (dim 1 of ``[A, R, ...]``); all rows when ``index`` is None."""
-    return (lambda x: x) if index is None else (lambda x: x.index_select(1, index))  # noqa: E731
+    return (lambda x: x) if index is None else (lambda x: x.index_select(1, index))
 
 
 class PopulationMAPPOLoss(nn.Module):
