@@ -77,25 +77,32 @@ def test_constructor_seed_equals_set_seed():
     assert (other.reset() == first).all()
 
 
+def _play_in_lockstep(envs, steps: int):
+    """Two envs of as many games played with the same random actions, asserting equal transitions and game states at
+    every step (resets included); returns the games finished and the first env's last output."""
+    tds = [env.reset() for env in envs]
+    gen = torch.Generator().manual_seed(1)
+    done = 0
+    for t in range(steps):
+        action = torch.randint(0, 6, (envs[0].batch_size[0], 2), generator=gen)
+        transitions = []
+        for i, env in enumerate(envs):
+            tds[i]["agents", "action"] = action
+            transition, tds[i] = env.step_and_maybe_reset(tds[i])
+            transitions.append(transition)
+        assert (transitions[0] == transitions[1]).all(), f"step {t}: the transitions differ"
+        assert (envs[0].game_state == envs[1].game_state).all(), f"step {t}: the game states differ"
+        done += int(transitions[0]["next", "done"].sum())
+    return done, tds[0]
+
+
 @pytest.mark.parametrize("observation", ["featurized", "planes"])
 def test_backends_play_identical_games(observation):
     """The compiled CPU backend and the tensor step give the same transitions, resets included, bit for bit."""
     envs = [PommermanEnv(num_envs=48, seed=5, observation=observation, backend=b) for b in ("numba", "torch")]
-    tds = [env.reset() for env in envs]
-    gen = torch.Generator().manual_seed(1)
-    done = 0
-    for t in range(300):
-        action = torch.randint(0, 6, (48, 2), generator=gen)
-        steps = []
-        for i, env in enumerate(envs):
-            tds[i]["agents", "action"] = action
-            step, tds[i] = env.step_and_maybe_reset(tds[i])
-            steps.append(step)
-        assert (steps[0] == steps[1]).all(), f"step {t}: the transitions differ"
-        assert (envs[0].game_state == envs[1].game_state).all(), f"step {t}: the game states differ"
-        done += int(steps[0]["next", "done"].sum())
+    done, td = _play_in_lockstep(envs, 300)
     assert done > 48  # games ended and restarted along the way
-    assert (tds[0]["agents", "observation"].flatten(2)[..., 8 * 64:9 * 64] > 0).any()  # with bombs on the boards
+    assert (td["agents", "observation"].flatten(2)[..., 8 * 64:9 * 64] > 0).any()  # with bombs on the boards
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
@@ -463,19 +470,7 @@ def test_random_corner_starts_are_where_the_games_and_observations_put_the_agent
 def test_backends_play_identical_games_from_random_corners():
     envs = [PommermanEnv(num_envs=48, seed=5, backend=b, start_positions="random_corners", max_steps=40)
             for b in ("numba", "torch")]
-    tds = [env.reset() for env in envs]
-    gen = torch.Generator().manual_seed(1)
-    done = 0
-    for t in range(200):
-        action = torch.randint(0, 6, (48, 2), generator=gen)
-        steps = []
-        for i, env in enumerate(envs):
-            tds[i]["agents", "action"] = action
-            step, tds[i] = env.step_and_maybe_reset(tds[i])
-            steps.append(step)
-        assert (steps[0] == steps[1]).all(), f"step {t}: the transitions differ"
-        assert (envs[0].game_state == envs[1].game_state).all(), f"step {t}: the game states differ"
-        done += int(steps[0]["next", "done"].sum())
+    done, _ = _play_in_lockstep(envs, 200)
     assert done > 48  # games restarted from fresh random corners along the way
 
 

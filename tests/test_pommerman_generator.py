@@ -47,21 +47,9 @@ def test_reachability_counts_wood_as_passable_and_rigid_as_blocking():
 
 
 def _unreachable_by_grid_flood_fill(board):
-    """The acceptance count computed the plain way: a flood fill over [8,8] grids, one neighbour shift at a time."""
-    grid = board.view(-1, 8, 8)
-    open_cells = grid != C.RIGID
-    seen = torch.zeros_like(open_cells)
-    seen[:, 6, 6] = open_cells[:, 6, 6]
-    while True:
-        grown = seen.clone()
-        grown[:, 1:] |= seen[:, :-1]
-        grown[:, :-1] |= seen[:, 1:]
-        grown[:, :, 1:] |= seen[:, :, :-1]
-        grown[:, :, :-1] |= seen[:, :, 1:]
-        grown &= open_cells
-        if torch.equal(grown, seen):
-            return ((grid == C.PASSAGE) & ~seen).flatten(1).sum(1)
-        seen = grown
+    """The acceptance count computed the plain way: passages a grid flood fill from agent 1's corner (6, 6) misses."""
+    reached = _reached_by_grid_flood_fill(board, torch.full((len(board),), 6 * 8 + 6))
+    return ((board.view(-1, 8, 8) == C.PASSAGE) & ~reached).flatten(1).sum(1)
 
 
 def test_bitboard_reachability_equals_a_grid_flood_fill():
